@@ -18,10 +18,11 @@ use super::handshake::{
     PX4_AUTO_SUB_LOITER, PX4_MAIN_MODE_AUTO,
 };
 use super::link::{self, classify, LinkCounters, Sender};
+use super::telemetry::VehicleTelemetry;
 use crate::estimation::{MeasurementSource, PlatformMeasurement, UpdateOutcome};
 use crate::fsm::FlightState;
 use crate::geo::{Geodetic, LocalFrame};
-use crate::lander::{Lander, LanderCommand, LanderError, LanderInput, VehicleState};
+use crate::lander::{Lander, LanderCommand, LanderError, LanderInput};
 use crate::log::records::*;
 use crate::log::{FlightLog, LogError};
 use crate::params::{ControllerVariant, FailsafeAction, Params};
@@ -29,7 +30,7 @@ use crate::vision::worker::{VisionEvent, VisionWorker};
 use crate::vision::VehiclePose;
 use mavlink::dialects::common::{self as c, MavMessage};
 use mavlink::MavHeader;
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use nalgebra::{UnitQuaternion, Vector3};
 use serde::Serialize;
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -139,14 +140,6 @@ enum Phase {
     Done,
 }
 
-struct Vehicle {
-    t_s: f64,
-    p_ned_m: Vector3<f64>,
-    v_ned_mps: Vector3<f64>,
-    q_ned_frd: UnitQuaternion<f64>,
-    has_position: bool,
-}
-
 struct Shell {
     params: Params,
     own_sysid: u8,
@@ -159,7 +152,7 @@ struct Shell {
     counters: LinkCounters,
     clock: AutopilotClock,
     t0: Instant,
-    vehicle: Vehicle,
+    vehicle: VehicleTelemetry,
     armed: bool,
     custom_mode: u32,
     landed_on_ground: bool,
@@ -248,18 +241,16 @@ impl Shell {
             MavMessage::LOCAL_POSITION_NED(p) => {
                 let t = p.time_boot_ms as f64 * 1e-3;
                 self.clock.observe(local, t);
-                self.vehicle.t_s = t;
-                self.vehicle.p_ned_m = Vector3::new(p.x as f64, p.y as f64, p.z as f64);
-                self.vehicle.v_ned_mps = Vector3::new(p.vx as f64, p.vy as f64, p.vz as f64);
-                self.vehicle.has_position = true;
-                self.publish_clock_and_pose();
-                let q = self.vehicle.q_ned_frd;
+                let pose = self.vehicle.on_local_position(&p);
+                self.publish_clock_and_pose(pose);
+                let v = self.vehicle;
+                let q = v.q_ned_frd;
                 let _ = self.log.write(
                     topics::VEHICLE,
                     t,
                     &VehicleRecord {
-                        p_ned_m: self.vehicle.p_ned_m.into(),
-                        v_ned_mps: self.vehicle.v_ned_mps.into(),
+                        p_ned_m: v.p_ned_m.into(),
+                        v_ned_mps: v.v_ned_mps.into(),
                         q_ned_frd_wxyz: [q.w, q.i, q.j, q.k],
                     },
                 );
@@ -267,11 +258,8 @@ impl Shell {
             MavMessage::ATTITUDE_QUATERNION(a) => {
                 let t = a.time_boot_ms as f64 * 1e-3;
                 self.clock.observe(local, t);
-                let q = Quaternion::new(a.q1 as f64, a.q2 as f64, a.q3 as f64, a.q4 as f64);
-                if q.norm() > 0.5 {
-                    self.vehicle.q_ned_frd = UnitQuaternion::from_quaternion(q);
-                }
-                self.publish_clock_and_pose();
+                let pose = self.vehicle.on_attitude(&a);
+                self.publish_clock_and_pose(pose);
             }
             MavMessage::EXTENDED_SYS_STATE(s) => {
                 self.landed_on_ground =
@@ -327,16 +315,12 @@ impl Shell {
     }
 
     /// Shares the clock offset and the newest pose with the camera threads.
-    fn publish_clock_and_pose(&mut self) {
+    fn publish_clock_and_pose(&mut self, pose: Option<VehiclePose>) {
         if let Some(o) = self.clock.to_local(0.0) {
             self.shared_offset.store(o.to_bits(), Ordering::Relaxed);
         }
-        if let (Some(w), true) = (self.vision.as_ref(), self.vehicle.has_position) {
-            w.push_pose(VehiclePose {
-                t_s: self.vehicle.t_s,
-                p_ned_m: self.vehicle.p_ned_m,
-                q_ned_frd: self.vehicle.q_ned_frd,
-            });
+        if let (Some(w), Some(pose)) = (self.vision.as_ref(), pose) {
+            w.push_pose(pose);
         }
     }
 
@@ -411,7 +395,7 @@ impl Shell {
             .is_none_or(|t| local - t > self.params.app.heartbeat_timeout_s);
         match self.phase {
             Phase::WaitAutopilot => {
-                if self.vehicle.has_position && !hb_lost && self.peer.is_some() {
+                if self.vehicle.has_position() && !hb_lost && self.peer.is_some() {
                     self.phase = Phase::Handshake;
                     self.event("handshake", "autopilot seen; streaming setpoints".into());
                 }
@@ -532,12 +516,7 @@ impl Shell {
 
     async fn fly_tick(&mut self, now: f64, local: f64) {
         self.poll_vision();
-        let vehicle = self.vehicle.has_position.then_some(VehicleState {
-            t_s: self.vehicle.t_s,
-            p_ned_m: self.vehicle.p_ned_m,
-            v_ned_mps: self.vehicle.v_ned_mps,
-            q_ned_frd: self.vehicle.q_ned_frd,
-        });
+        let vehicle = self.vehicle.state();
         let measurements = std::mem::take(&mut self.pending);
         let t_solve = Instant::now();
         let out = self.lander.update(
@@ -792,13 +771,7 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
         counters: LinkCounters::default(),
         clock: AutopilotClock::new(),
         t0,
-        vehicle: Vehicle {
-            t_s: f64::NAN,
-            p_ned_m: Vector3::zeros(),
-            v_ned_mps: Vector3::zeros(),
-            q_ned_frd: UnitQuaternion::identity(),
-            has_position: false,
-        },
+        vehicle: VehicleTelemetry::default(),
         armed: false,
         custom_mode: 0,
         landed_on_ground: true,

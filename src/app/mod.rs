@@ -5,3 +5,4 @@ pub mod clock;
 pub mod fly;
 pub mod handshake;
 pub mod link;
+pub mod telemetry;

@@ -11,7 +11,7 @@ use crate::params::{ControllerVariant, Params};
 use clap::{Args, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
-use runner::{run_one, RunOptions, RunResult};
+use runner::{run_one, RunOptions, RunResult, TraceRow};
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -69,6 +69,10 @@ pub struct CampaignArgs {
     /// Print the summary as one JSON object.
     #[arg(long)]
     pub json: bool,
+    /// Write a per-tick CSV trace of every run (`DIR/seed-N.csv`: the app's estimate and
+    /// reference next to the simulator's truth), for diagnosing failures.
+    #[arg(long)]
+    pub trace_dir: Option<PathBuf>,
 }
 
 /// Subcommands of `dynland campaign`.
@@ -152,6 +156,8 @@ fn error_result(seed: u64, opts: &RunOptions, message: String) -> RunResult {
         since_maneuver_start_s: None,
         touchdown_error_m: None,
         touchdown_rel_speed_mps: None,
+        touchdown_down_speed_mps: None,
+        touchdown_tilt_deg: None,
         max_tracking_error_m: 0.0,
         solver_failures: 0,
         replans: 0,
@@ -166,7 +172,13 @@ fn error_result(seed: u64, opts: &RunOptions, message: String) -> RunResult {
         end_est_rel_speed_mps: None,
         end_true_rel_speed_mps: None,
         end_true_offset_plat_m: None,
+        tag_visible_frames: 0,
+        visible_frame_outcomes: Default::default(),
+        outcome_offset_plat_m: None,
+        outcome_rel_v_plat_mps: None,
         transitions: vec![],
+        trace: vec![],
+        vision_trace: vec![],
     }
 }
 
@@ -235,6 +247,8 @@ fn run_campaign(args: &CampaignArgs) -> Result<(), CampaignError> {
         &args.scenario,
         args.controller.map(Into::into),
     )?;
+    let mut opts = opts;
+    opts.trace = args.trace_dir.is_some();
     let seeds = match &args.seeds {
         Some(s) => parse_seed_range(s)?,
         None => args.seed..args.seed.saturating_add(args.runs.max(1)),
@@ -265,7 +279,33 @@ fn run_campaign(args: &CampaignArgs) -> Result<(), CampaignError> {
         bar.set_style(style.progress_chars("=> "));
     }
     let write_err = Mutex::new(None::<String>);
+    if let Some(dir) = &args.trace_dir {
+        std::fs::create_dir_all(dir).map_err(|e| io_err(dir, e))?;
+    }
     let each = |r: &RunResult| {
+        if let Some(dir) = &args.trace_dir {
+            let path = dir.join(format!("seed-{}.csv", r.seed));
+            let mut text = String::from(TraceRow::CSV_HEADER);
+            text.push('\n');
+            for row in &r.trace {
+                text.push_str(&row.csv());
+                text.push('\n');
+            }
+            let vpath = dir.join(format!("seed-{}-vision.csv", r.seed));
+            let mut vtext =
+                String::from("t_s,err_fwd_m,err_right_m,err_heading_rad,sigma_pos_m,tags\n");
+            for v in &r.vision_trace {
+                let cells: Vec<String> = v.iter().map(|x| format!("{x:.5}")).collect();
+                vtext.push_str(&cells.join(","));
+                vtext.push('\n');
+            }
+            if let Err(e) = std::fs::write(&path, text).and_then(|_| std::fs::write(&vpath, vtext))
+            {
+                if let Ok(mut we) = write_err.lock() {
+                    *we = Some(format!("{}: {e}", path.display()));
+                }
+            }
+        }
         let line = serde_json::to_string(r).unwrap_or_default();
         if let Ok(mut w) = writer.lock() {
             if let Err(e) = writeln!(w, "{line}").and_then(|_| w.flush()) {

@@ -23,12 +23,13 @@ use crate::app::handshake::{
     PX4_AUTO_SUB_LOITER, PX4_MAIN_MODE_AUTO,
 };
 use crate::app::link::{self, classify, LinkCounters, Sender};
+use crate::app::telemetry::VehicleTelemetry;
 use crate::estimation::PlatformMeasurement;
 use crate::fsm::FlightState;
 use crate::geo::{Geodetic, LocalFrame};
-use crate::lander::{Lander, LanderCommand, LanderError, LanderInput, VehicleState};
+use crate::lander::{Lander, LanderCommand, LanderError, LanderInput};
 use crate::params::{ControllerVariant, FailsafeAction, Params};
-use crate::vision::{Frame, PoseHistory, VehiclePose, VisionError, VisionPipeline};
+use crate::vision::{Frame, PoseHistory, VisionError, VisionPipeline};
 use dynland_sitl::camera::{
     BodyState, CameraConfig, CameraError, PlatformPose as CamPlatformPose, Renderer, SceneGeometry,
     TagSpec,
@@ -41,7 +42,7 @@ use dynland_sitl::px4::{
 use dynland_sitl::{AttitudeSetpoint, ContactState, Outcome, Scenario, SitlError, World};
 use mavlink::dialects::common::{self as c, MavMessage};
 use mavlink::MavHeader;
-use nalgebra::{Quaternion, UnitQuaternion, Vector2, Vector3};
+use nalgebra::{UnitQuaternion, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::time::Instant;
@@ -65,6 +66,60 @@ pub struct RunOptions {
     pub vision_latency_s: f64,
     /// Simulated time the run continues after the world's outcome, for the app to disarm, s.
     pub linger_s: f64,
+    /// Record a [`TraceRow`] at every control tick of the flying phase (diagnostics).
+    pub trace: bool,
+}
+
+/// One control tick of a traced run: the app's view next to the simulator's truth.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TraceRow {
+    /// World / autopilot time, s.
+    pub t_s: f64,
+    /// FSM state (as a number: 0 Stand By, 1 Search, 2 Landing, 3 End, 4 Failsafe).
+    pub state: u8,
+    /// Vehicle position (truth), NED, m.
+    pub p_ned_m: [f64; 3],
+    /// Vehicle velocity (truth), NED, m/s.
+    pub v_ned_mps: [f64; 3],
+    /// Reference position tracked this tick, NED, m (NaN when none).
+    pub ref_p_ned_m: [f64; 3],
+    /// Platform estimate: P north, east (m), speed (m/s), heading (rad); NaN when none.
+    pub est_platform: [f64; 4],
+    /// Platform truth: P north, east (m), speed (m/s), heading (rad).
+    pub true_platform: [f64; 4],
+    /// Vision measurements fused this tick.
+    pub vision_fused: u8,
+    /// Vehicle tilt (truth), deg.
+    pub tilt_deg: f64,
+    /// Replan of this tick: target position NED (m), lead time (s), steps, objective
+    /// (0 minimum jerk, 1 minimum time); NaN when no replan was accepted.
+    pub replan: [f64; 6],
+}
+
+impl TraceRow {
+    /// CSV header matching [`TraceRow::csv`].
+    pub const CSV_HEADER: &'static str = "t_s,state,n_m,e_m,d_m,vn_mps,ve_mps,vd_mps,ref_n_m,ref_e_m,ref_d_m,est_n_m,est_e_m,est_speed_mps,est_heading_rad,true_n_m,true_e_m,true_speed_mps,true_heading_rad,vision_fused,tilt_deg,tgt_n_m,tgt_e_m,tgt_d_m,lead_s,steps,min_time";
+
+    /// One CSV line (no newline).
+    pub fn csv(&self) -> String {
+        let mut v: Vec<String> = vec![format!("{:.3}", self.t_s), self.state.to_string()];
+        for x in self
+            .p_ned_m
+            .iter()
+            .chain(&self.v_ned_mps)
+            .chain(&self.ref_p_ned_m)
+            .chain(&self.est_platform)
+            .chain(&self.true_platform)
+        {
+            v.push(format!("{x:.4}"));
+        }
+        v.push(self.vision_fused.to_string());
+        v.push(format!("{:.2}", self.tilt_deg));
+        for x in self.replan {
+            v.push(format!("{x:.4}"));
+        }
+        v.join(",")
+    }
 }
 
 impl RunOptions {
@@ -77,6 +132,7 @@ impl RunOptions {
             camera: CameraConfig::default(),
             vision_latency_s: 0.02,
             linger_s: 1.0,
+            trace: false,
         }
     }
 }
@@ -103,6 +159,12 @@ pub struct RunResult {
     pub touchdown_error_m: Option<f64>,
     /// Relative speed to the deck at touchdown, m/s.
     pub touchdown_rel_speed_mps: Option<f64>,
+    /// Downward relative speed at touchdown, m/s.
+    #[serde(default)]
+    pub touchdown_down_speed_mps: Option<f64>,
+    /// Tilt at touchdown, deg.
+    #[serde(default)]
+    pub touchdown_tilt_deg: Option<f64>,
     /// Largest distance between the vehicle (telemetry) and the tracked reference, m.
     pub max_tracking_error_m: f64,
     /// Replans the planner failed.
@@ -136,9 +198,32 @@ pub struct RunResult {
     /// (x forward, y right, z down), truth, m.
     #[serde(default)]
     pub end_true_offset_plat_m: Option<[f64; 3]>,
+    /// Frames in which a bundle tag was fully inside the image (simulator truth, diagnostics).
+    #[serde(default)]
+    pub tag_visible_frames: u64,
+    /// What became of the frames in which a bundle tag was fully visible: vision outcome (and
+    /// `low_margin` / `at_border` when detections were dropped) -> frames (diagnostics).
+    #[serde(default)]
+    pub visible_frame_outcomes: std::collections::BTreeMap<String, u64>,
+    /// When the world decided the outcome: the vehicle's position relative to P in the platform
+    /// frame (x forward, y right, z down) and its velocity relative to the platform in the same
+    /// axes (truth, diagnostics), m and m/s.
+    #[serde(default)]
+    pub outcome_offset_plat_m: Option<[f64; 3]>,
+    /// See `outcome_offset_plat_m`, m/s.
+    #[serde(default)]
+    pub outcome_rel_v_plat_mps: Option<[f64; 3]>,
     /// FSM transitions (`t: from -> to: reason`).
     #[serde(default)]
     pub transitions: Vec<String>,
+    /// Per-tick trace when [`RunOptions::trace`] is set (not in the JSON line).
+    #[serde(skip)]
+    pub trace: Vec<TraceRow>,
+    /// Traced runs: every vision measurement against the truth at its exposure time:
+    /// `[t_s, error along the platform heading (m), error to its right (m), heading error (rad),
+    /// claimed 1-sigma position (m), tags used]` (not in the JSON line).
+    #[serde(skip)]
+    pub vision_trace: Vec<[f64; 6]>,
 }
 
 /// Failures that stop a run (configuration; a flight's own failures are outcomes).
@@ -263,12 +348,8 @@ struct App {
     seq: u8,
     buf: Vec<u8>,
     counters: LinkCounters,
-    // Vehicle from telemetry.
-    v_t_s: f64,
-    v_p: Vector3<f64>,
-    v_v: Vector3<f64>,
-    v_q: UnitQuaternion<f64>,
-    has_position: bool,
+    /// Vehicle from telemetry.
+    vehicle: VehicleTelemetry,
     armed: bool,
     custom_mode: u32,
     landed_on_ground: bool,
@@ -289,6 +370,8 @@ struct App {
     /// Platform velocity estimate (north, east) of the latest tick.
     est_platform_v: Option<Vector2<f64>>,
     end_est_rel_speed_mps: Option<f64>,
+    /// The last flying tick: FSM state, reference, platform estimate, vision fused.
+    last_tick: Option<(FlightState, [f64; 3], [f64; 4], u8, [f64; 6])>,
 }
 
 impl App {
@@ -311,11 +394,7 @@ impl App {
             seq: 0,
             buf: Vec::with_capacity(300),
             counters: LinkCounters::default(),
-            v_t_s: f64::NAN,
-            v_p: Vector3::zeros(),
-            v_v: Vector3::zeros(),
-            v_q: UnitQuaternion::identity(),
-            has_position: false,
+            vehicle: VehicleTelemetry::default(),
             armed: false,
             custom_mode: 0,
             landed_on_ground: true,
@@ -335,6 +414,7 @@ impl App {
             transitions: vec![],
             est_platform_v: None,
             end_est_rel_speed_mps: None,
+            last_tick: None,
             params: params.clone(),
         })
     }
@@ -372,16 +452,6 @@ impl App {
         }
     }
 
-    fn push_pose(&mut self) {
-        if self.has_position {
-            self.poses.push(VehiclePose {
-                t_s: self.v_t_s,
-                p_ned_m: self.v_p,
-                q_ned_frd: self.v_q,
-            });
-        }
-    }
-
     fn handle_autopilot(&mut self, now: f64, msg: MavMessage) {
         match msg {
             MavMessage::HEARTBEAT(h) => {
@@ -393,18 +463,14 @@ impl App {
                 self.handshake.on_heartbeat(self.armed, h.custom_mode);
             }
             MavMessage::LOCAL_POSITION_NED(p) => {
-                self.v_t_s = p.time_boot_ms as f64 * 1e-3;
-                self.v_p = Vector3::new(p.x as f64, p.y as f64, p.z as f64);
-                self.v_v = Vector3::new(p.vx as f64, p.vy as f64, p.vz as f64);
-                self.has_position = true;
-                self.push_pose();
+                if let Some(pose) = self.vehicle.on_local_position(&p) {
+                    self.poses.push(pose);
+                }
             }
             MavMessage::ATTITUDE_QUATERNION(a) => {
-                let q = Quaternion::new(a.q1 as f64, a.q2 as f64, a.q3 as f64, a.q4 as f64);
-                if q.norm() > 0.5 {
-                    self.v_q = UnitQuaternion::from_quaternion(q);
+                if let Some(pose) = self.vehicle.on_attitude(&a) {
+                    self.poses.push(pose);
                 }
-                self.push_pose();
             }
             MavMessage::EXTENDED_SYS_STATE(s) => {
                 self.landed_on_ground =
@@ -448,7 +514,7 @@ impl App {
 
     /// Level attitude at the current yaw with the given thrust (as `fly.rs`).
     fn level_setpoint(&self, now: f64, thrust_norm: f64) -> MavMessage {
-        let x = self.v_q * Vector3::x();
+        let x = self.vehicle.q_ned_frd * Vector3::x();
         let level = UnitQuaternion::from_euler_angles(0.0, 0.0, x.y.atan2(x.x));
         link::attitude_target(
             wrap_time_ms(now),
@@ -515,7 +581,7 @@ impl App {
             .is_none_or(|t| now - t > self.params.app.heartbeat_timeout_s);
         match self.phase {
             Phase::WaitAutopilot => {
-                if self.has_position && !hb_lost {
+                if self.vehicle.has_position() && !hb_lost {
                     self.phase = Phase::Handshake;
                 }
             }
@@ -602,12 +668,7 @@ impl App {
     }
 
     fn fly_tick(&mut self, now: f64, out: &mut VecDeque<Vec<u8>>) {
-        let vehicle = self.has_position.then_some(VehicleState {
-            t_s: self.v_t_s,
-            p_ned_m: self.v_p,
-            v_ned_mps: self.v_v,
-            q_ned_frd: self.v_q,
-        });
+        let vehicle = self.vehicle.state();
         let measurements = std::mem::take(&mut self.pending);
         let o = self.lander.update(
             now,
@@ -617,6 +678,51 @@ impl App {
                 autopilot_landed: self.landed_on_ground,
             },
         );
+        let vision_fused = self
+            .lander
+            .last_outcomes()
+            .iter()
+            .filter(|(m, u)| {
+                m.source == crate::estimation::MeasurementSource::Vision
+                    && matches!(
+                        u,
+                        crate::estimation::UpdateOutcome::Accepted { .. }
+                            | crate::estimation::UpdateOutcome::Initialized
+                            | crate::estimation::UpdateOutcome::Reinitialized { .. }
+                    )
+            })
+            .count();
+        self.last_tick = Some((
+            o.state,
+            o.reference
+                .map_or([f64::NAN; 3], |r| [r.p_ned_m.x, r.p_ned_m.y, r.p_ned_m.z]),
+            o.platform.map_or([f64::NAN; 4], |e| {
+                [
+                    e.state.p_ne_m.x,
+                    e.state.p_ne_m.y,
+                    e.state.speed_mps,
+                    e.state.heading_rad,
+                ]
+            }),
+            u8::try_from(vision_fused).unwrap_or(u8::MAX),
+            match o.replan {
+                Some(r) if r.accepted => {
+                    let st = self.lander.planner_status();
+                    [
+                        r.target.p_ned_m.x,
+                        r.target.p_ned_m.y,
+                        r.target.p_ned_m.z,
+                        st.lead_time_s,
+                        st.steps as f64,
+                        f64::from(u8::from(matches!(
+                            st.objective,
+                            Some(crate::planning::Objective::MinTime)
+                        ))),
+                    ]
+                }
+                _ => [f64::NAN; 6],
+            },
+        ));
         self.pending = measurements;
         self.pending.clear();
         if let Some(pf) = o.platform {
@@ -638,9 +744,9 @@ impl App {
                 self.solver_failures += 1;
             }
         }
-        if let (Some(r), true) = (o.reference, self.has_position) {
+        if let (Some(r), true) = (o.reference, self.vehicle.has_position()) {
             if o.state == FlightState::Landing {
-                let e = (r.p_ned_m - self.v_p).norm();
+                let e = (r.p_ned_m - self.vehicle.p_ned_m).norm();
                 if e.is_finite() && e > self.max_tracking_error_m {
                     self.max_tracking_error_m = e;
                 }
@@ -680,12 +786,6 @@ impl App {
     }
 }
 
-/// A detection waiting for its delivery time.
-struct PendingVision {
-    due_s: f64,
-    measurement: PlatformMeasurement,
-}
-
 /// Runs one flight with `seed`, using `pipeline` (built for `opts.params`; reused between runs
 /// of one worker thread: libapriltag handles are not `Send`).
 pub fn run_one(
@@ -716,9 +816,16 @@ pub fn run_one(
     let mut app = App::new(&opts.params, opts.variant)?;
     let mut to_sim: VecDeque<Vec<u8>> = VecDeque::new();
     let mut to_app: VecDeque<Vec<u8>> = VecDeque::new();
-    let mut vision_q: VecDeque<PendingVision> = VecDeque::new();
+    let mut pending_detect_s: Option<f64> = None;
+    let mut visible_pending = false;
+    let mut pending_truth: Option<(Vector2<f64>, f64)> = None;
     let mut detections = 0u64;
     let mut frames = 0u64;
+    let mut tag_visible_frames = 0u64;
+    let mut trace = Vec::new();
+    let mut vision_trace = Vec::new();
+    let mut visible_frame_outcomes = std::collections::BTreeMap::new();
+    let mut outcome_rel: Option<([f64; 3], [f64; 3])> = None;
 
     let ctrl_dt = 1.0 / opts.params.control.rate_hz;
     let mut next_ctrl_s = 0.0;
@@ -781,44 +888,105 @@ pub fn run_one(
             app.receive(now, &d);
         }
 
-        // Camera: render at each frame time, detect with the poses known so far.
-        if now + 1e-9 >= next_frame as f64 / fps {
+        // Camera: render at each frame time; the detector runs `vision_latency_s` later (as the
+        // networked app's worker, which sees the frame after its transfer), with the poses the
+        // app knows then.
+        let detect_due = pending_detect_s.is_some_and(|due| due <= now + 1e-9);
+        let render_due = now + 1e-9 >= next_frame as f64 / fps;
+        if pending_detect_s.is_some() && (detect_due || render_due) {
+            pending_detect_s = None;
+            let t_exp = frame.t_exposure_s;
+            let out = pipeline.detect(now, &frame, &app.poses);
+            if visible_pending {
+                let st = &out.status;
+                let mut key = serde_json::to_value(st.outcome)
+                    .ok()
+                    .and_then(|v| v.as_str().map(str::to_string))
+                    .unwrap_or_default();
+                if st.counts.low_margin > 0 {
+                    key.push_str("+low_margin");
+                }
+                if st.counts.at_border > 0 {
+                    key.push_str("+at_border");
+                }
+                *visible_frame_outcomes.entry(key).or_insert(0) += 1;
+            }
+            if let (Some(m), Some(p)) = (
+                out.measurement.as_ref(),
+                pending_truth.filter(|_| opts.trace),
+            ) {
+                let (sh, ch) = p.1.sin_cos();
+                let d = m.p_ne_m - p.0;
+                vision_trace.push([
+                    t_exp,
+                    ch * d.x + sh * d.y,
+                    -sh * d.x + ch * d.y,
+                    m.heading_rad
+                        .map_or(f64::NAN, |h| crate::estimation::wrap_pi(h - p.1)),
+                    m.cov_p_m2.trace().sqrt(),
+                    out.status.tag_ids.len() as f64,
+                ]);
+            }
+            if let Some(m) = out.measurement {
+                detections += 1;
+                app.pending.push(m);
+            }
+        }
+        if render_due {
             while (next_frame + 1) as f64 / fps <= now + 1e-9 {
                 next_frame += 1;
             }
             let (body, plat) = camera_poses(&world);
-            if world.first_tag_visible_s().is_none()
-                && renderer
-                    .tag_corners_px(&body, &plat, &scene)
-                    .iter()
-                    .any(|t| t.fully_in_image)
-            {
-                world.note_first_tag_visible(now);
+            let visible = renderer
+                .tag_corners_px(&body, &plat, &scene)
+                .iter()
+                .any(|t| t.fully_in_image);
+            if visible {
+                tag_visible_frames += 1;
+                if world.first_tag_visible_s().is_none() {
+                    world.note_first_tag_visible(now);
+                }
             }
             renderer.render(&body, &plat, &scene, now, &mut frame.pixels)?;
             frame.frame_id = next_frame;
             frame.t_exposure_s = now;
             next_frame += 1;
             frames += 1;
-            let out = pipeline.detect(now + opts.vision_latency_s, &frame, &app.poses);
-            if let Some(m) = out.measurement {
-                vision_q.push_back(PendingVision {
-                    due_s: now + opts.vision_latency_s,
-                    measurement: m,
-                });
-            }
-        }
-        while vision_q.front().is_some_and(|v| v.due_s <= now + 1e-9) {
-            if let Some(v) = vision_q.pop_front() {
-                detections += 1;
-                app.pending.push(v.measurement);
-            }
+            visible_pending = visible;
+            let pp = world.platform_pose();
+            pending_truth = Some((pp.p_ned_m.xy(), pp.heading_rad));
+            pending_detect_s = Some(now + opts.vision_latency_s);
         }
 
         // App: control tick and heartbeat.
         if now + 1e-9 >= next_ctrl_s {
             next_ctrl_s += ctrl_dt;
             app.tick(now, &mut to_sim);
+            if opts.trace {
+                if let Some((state, r, e, nv, rp)) = app.last_tick.take() {
+                    let q = world.quad_state();
+                    let p = world.platform_pose();
+                    trace.push(TraceRow {
+                        t_s: now,
+                        state: state as u8,
+                        p_ned_m: q.p_ned_m.into(),
+                        v_ned_mps: q.v_ned_mps.into(),
+                        ref_p_ned_m: r,
+                        est_platform: e,
+                        true_platform: [
+                            p.p_ned_m.x,
+                            p.p_ned_m.y,
+                            p.v_ned_mps.xy().norm(),
+                            p.heading_rad,
+                        ],
+                        vision_fused: nv,
+                        tilt_deg: (q.q_ned_frd * Vector3::z())
+                            .angle(&Vector3::z())
+                            .to_degrees(),
+                        replan: rp,
+                    });
+                }
+            }
         }
         if now + 1e-9 >= next_hb_s {
             next_hb_s += 1.0;
@@ -835,6 +1003,9 @@ pub fn run_one(
             let (sh, ch) = p.heading_rad.sin_cos();
             let off = [ch * d.x + sh * d.y, -sh * d.x + ch * d.y, d.z];
             end_truth = Some((ev, (q.v_ned_mps - p.v_ned_mps).norm(), off));
+        }
+        if world.outcome().is_some() && outcome_rel.is_none() {
+            outcome_rel = Some(relative_to_platform(&world));
         }
         if world.outcome().is_some() {
             let t_end = *ending.get_or_insert(now + opts.linger_s);
@@ -877,6 +1048,8 @@ pub fn run_one(
         since_maneuver_start_s: touchdown.and_then(|t| t.since_maneuver_start_s),
         touchdown_error_m: touchdown.map(|t| t.p_err_plat_m.norm()),
         touchdown_rel_speed_mps: touchdown.map(|t| t.v_rel_ned_mps.norm()),
+        touchdown_down_speed_mps: touchdown.map(|t| t.v_rel_down_mps),
+        touchdown_tilt_deg: touchdown.map(|t| t.tilt_rad.to_degrees()),
         max_tracking_error_m: app.max_tracking_error_m,
         solver_failures: app.solver_failures,
         replans: app.replans,
@@ -891,6 +1064,22 @@ pub fn run_one(
         end_est_rel_speed_mps: app.end_est_rel_speed_mps,
         end_true_rel_speed_mps: end_truth.map(|e| e.1),
         end_true_offset_plat_m: end_truth.map(|e| e.2),
+        tag_visible_frames,
+        visible_frame_outcomes,
+        outcome_offset_plat_m: outcome_rel.map(|r| r.0),
+        outcome_rel_v_plat_mps: outcome_rel.map(|r| r.1),
         transitions: app.transitions,
+        trace,
+        vision_trace,
     })
+}
+
+/// The vehicle's position relative to P and its velocity relative to the platform, both in the
+/// platform frame (x forward, y right, z down), from the world's truth.
+fn relative_to_platform(world: &World) -> ([f64; 3], [f64; 3]) {
+    let q = world.quad_state();
+    let p = world.platform_pose();
+    let (sh, ch) = p.heading_rad.sin_cos();
+    let rot = |d: Vector3<f64>| [ch * d.x + sh * d.y, -sh * d.x + ch * d.y, d.z];
+    (rot(q.p_ned_m - p.p_ned_m), rot(q.v_ned_mps - p.v_ned_mps))
 }

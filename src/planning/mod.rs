@@ -61,9 +61,9 @@
 //! # Landing prediction
 //! The paper predicts the tag "ahead by the compute latency". Here the touchdown point is
 //! predicted ahead by `latency_s` plus the planned duration N dt, so that x\[N\] meets the
-//! platform where it will be when the plan ends. This extends the paper. The fixed point on the
-//! duration uses cheap estimates of N (Ruckig's time-optimal bound, stretched for minimum jerk),
-//! at most `rendezvous_iterations` times, then one QP solve (see `Planner::plan_landing`).
+//! platform where it will be when the plan ends. This extends the paper. Every horizon tried is
+//! solved against the target predicted for itself, and the first horizon comes from the
+//! problem seen in a frame moving with the platform (see `Planner::plan_landing`).
 
 pub mod min_time;
 pub mod qp;
@@ -407,21 +407,29 @@ impl Planner {
         }
     }
 
-    /// Landing: fixed point on the lead time (latency + planned duration), objective by distance.
+    /// Landing: the touchdown point predicted for the plan's own end, objective by distance.
     ///
-    /// The fixed point runs on cheap duration estimates (no QP): T ← N(x_f(now + latency + T)) dt,
-    /// with N the Ruckig-based minimum-time estimate, stretched to
-    /// max(horizon_steps, ceil(min_jerk_time_factor · N)) for minimum jerk. Then one solve; for
-    /// minimum time, if the solved N differs from the estimate, the target is re-predicted for
-    /// the solved duration and solved once more (kept if it succeeds).
-    /// Returns the info and whether the result sits in `fallback_candidate`.
+    /// Every candidate horizon N is solved against the target predicted for *that* horizon,
+    /// x_f(now + latency + N dt), so the plan always ends where the platform will be when it
+    /// ends (a target predicted for another duration misses by v_platform times the difference:
+    /// 0.5-1 m in a tail chase, into the plate).
+    ///
+    /// The first N comes from Ruckig's time-optimal duration of the problem seen from a frame
+    /// moving with the platform's present velocity v_p (x0' = (p0, v0 − v_p, a0),
+    /// x_f' = (x_f(latency), v_f − v_p, 0)): for a platform driving straight that relative
+    /// problem *is* the meeting problem (a constant-velocity frame shift keeps accelerations and
+    /// jerks), so no fixed-point iteration on the duration is needed. Minimum jerk stretches it
+    /// to max(horizon_steps, ceil(min_jerk_time_factor N)); minimum time solves at N and, when
+    /// the discretisation or the platform's turn makes N infeasible, at N + 1, ... (at most
+    /// [`MIN_TIME_EXTRA_STEPS`] more).
+    /// Returns the info and whether the result sits in `fallback_candidate` (never, here).
     #[allow(clippy::type_complexity)]
     fn plan_landing(
         &mut self,
         now_s: f64,
         x0: &KinematicState,
         input: &PlanInput,
-        hint: Option<usize>,
+        _hint: Option<usize>,
     ) -> (
         Result<(SolveInfo, bool), PlanFailure>,
         KinematicState,
@@ -432,39 +440,22 @@ impl Planner {
         let dt = p.dt_s;
         let lat = p.latency_s;
         let target_at = |t: f64| landing_target(&p, &input.platform, input.deck_height_m, lat + t);
-        // Start from the previous plan's remaining time, else from the estimate at the latency.
-        let mut t_plan = match hint {
-            Some(n) => n as f64 * dt,
-            None => self.estimate_min_time_steps(x0, &target_at(0.0)) as f64 * dt,
-        };
-        let mut residual = 0.0;
-        let mut steps = 2;
-        // The switch uses the UAV-tag distance d of eq. 1 now (touchdown point not predicted):
-        // a predicted point stays about v_platform · N dt ahead, so in a tail chase with the
-        // minimum-jerk horizon of at least `horizon_steps` it would never come within reach.
+        // The switch uses the UAV-tag distance d of eq. 1 now (touchdown point not predicted).
         let d_now_m = (landing_target(&p, &input.platform, input.deck_height_m, 0.0).p_ned_m
             - x0.p_ned_m)
             .norm();
         let min_jerk = d_now_m > p.min_time_switch_distance_m;
-        for _ in 0..p.rendezvous_iterations.max(1) {
-            let xf = target_at(t_plan);
-            let n_mt = self.estimate_min_time_steps(x0, &xf);
-            steps = if min_jerk {
-                ((p.min_jerk_time_factor * n_mt as f64).ceil() as usize)
-                    .max(p.horizon_steps)
-                    .min(p.max_steps)
-            } else {
-                n_mt.min(p.max_steps)
-            };
-            let t_new = steps as f64 * dt;
-            residual = (t_new - t_plan).abs();
-            t_plan = t_new;
-            if residual < 0.5 * dt {
-                break;
-            }
-        }
-        let mut target = target_at(t_plan);
-        let mut lead = lat + t_plan;
+        let v_p = targets::platform_velocity_ned_mps(&input.platform);
+        let xf_lat = target_at(0.0);
+        let x0_rel = KinematicState {
+            v_ned_mps: x0.v_ned_mps - v_p,
+            ..*x0
+        };
+        let xf_rel = KinematicState {
+            v_ned_mps: xf_lat.v_ned_mps - v_p,
+            ..xf_lat
+        };
+        let n_mt = self.estimate_min_time_steps(&x0_rel, &xf_rel);
         let (mut solves, mut iters) = (0, 0);
         let mut tally = |r: &Result<SolveInfo, PlanFailure>, solver: &TrajectorySolver| {
             if r.is_ok() {
@@ -474,91 +465,69 @@ impl Planner {
                 }
             }
         };
-        let mut result = if min_jerk {
-            let r = self.solver.solve_into(
+        let attempt = |this: &mut Self,
+                       steps: usize,
+                       tally: &mut dyn FnMut(
+            &Result<SolveInfo, PlanFailure>,
+            &TrajectorySolver,
+        )| {
+            let xf = target_at(steps as f64 * dt);
+            let r = this.solver.solve_into(
                 x0,
-                &target,
+                &xf,
                 Objective::MinJerk { steps },
                 None,
                 now_s,
-                &mut self.candidate,
+                &mut this.candidate,
             );
-            tally(&r, &self.solver);
-            match r {
-                Ok(info) => Ok((info, false)),
-                // The stretched horizon can be infeasible (feasibility is not monotone in N):
-                // fall back to minimum time for the same target.
-                Err(_) => {
-                    let r = self.solver.solve_into(
-                        x0,
-                        &target,
-                        Objective::MinTime,
-                        None,
-                        now_s,
-                        &mut self.candidate,
-                    );
-                    tally(&r, &self.solver);
-                    r.map(|i| (i, false))
-                }
-            }
-        } else {
-            let r = self.solver.solve_into(
-                x0,
-                &target,
-                Objective::MinTime,
-                None,
-                now_s,
-                &mut self.candidate,
-            );
-            tally(&r, &self.solver);
-            r.map(|i| (i, false))
+            tally(&r, &this.solver);
+            (r, xf)
         };
-        // Minimum time: re-predict for the solved duration while it differs from the duration
-        // the target was predicted for (at most `rendezvous_iterations` extra solves).
-        let mut t_pred = t_plan;
-        for _ in 0..p.rendezvous_iterations {
-            let Ok((info, _)) = &result else { break };
-            if info.objective != Objective::MinTime {
-                break;
+        let first = if min_jerk {
+            ((p.min_jerk_time_factor * n_mt as f64).ceil() as usize).max(p.horizon_steps)
+        } else {
+            n_mt
+        }
+        .clamp(2, p.max_steps);
+        let (mut r, mut target) = attempt(self, first, &mut tally);
+        let mut steps = first;
+        let mut as_min_time = !min_jerk;
+        if r.is_err() {
+            // Minimum time (or the stretched minimum-jerk horizon was infeasible: feasibility
+            // is not monotone in N): the smallest feasible N from the relative-frame bound up.
+            as_min_time = true;
+            steps = n_mt.clamp(2, p.max_steps);
+            let last = (steps + MIN_TIME_EXTRA_STEPS).min(p.max_steps);
+            if steps == first {
+                steps += 1;
             }
-            let t_solved = info.steps as f64 * dt;
-            residual = (t_solved - t_pred).abs();
-            if residual < 0.5 * dt {
-                break;
-            }
-            let xf2 = target_at(t_solved);
-            // Solve into the buffer that does not hold the current result.
-            let (buf, in_fallback) = match result {
-                Ok((_, true)) => (&mut self.candidate, false),
-                _ => (&mut self.fallback_candidate, true),
-            };
-            let r = self
-                .solver
-                .solve_into(x0, &xf2, Objective::MinTime, None, now_s, buf);
-            tally(&r, &self.solver);
-            match r {
-                Ok(info2) => {
-                    target = xf2;
-                    lead = lat + t_solved;
-                    t_pred = t_solved;
-                    residual = (info2.steps as f64 * dt - t_pred).abs();
-                    result = Ok((info2, in_fallback));
+            while steps <= last {
+                let (r2, t2) = attempt(self, steps, &mut tally);
+                r = r2;
+                target = t2;
+                if r.is_ok() {
+                    break;
                 }
-                Err(_) => break,
+                steps += 1;
             }
         }
-        if let Ok((info, _)) = &result {
-            if info.objective != Objective::MinTime {
-                residual = (info.steps as f64 * dt - t_pred).abs();
+        let mut result = r.map(|mut info| {
+            if as_min_time {
+                info.objective = Objective::MinTime;
             }
-        }
+            (info, false)
+        });
         if let Ok((info, _)) = &mut result {
             info.qp_solves = solves;
             info.iterations = iters;
         }
-        (result, target, lead, residual)
+        let lead = lat + steps as f64 * dt;
+        (result, target, lead, 0.0)
     }
 }
+
+/// Landing at minimum time: horizons tried beyond the relative-frame Ruckig bound.
+pub const MIN_TIME_EXTRA_STEPS: usize = 6;
 
 #[cfg(test)]
 mod tests;

@@ -158,7 +158,9 @@ pub fn vehicle_for(params: &Params, platform: &PlatformPose, shot: &Shot, t_s: f
     VehiclePose {
         t_s,
         p_ned_m: cam_ned - q * t_frd_cam,
+        v_ned_mps: Vector3::zeros(),
         q_ned_frd: q,
+        w_frd_radps: Vector3::zeros(),
     }
 }
 

@@ -11,8 +11,12 @@ pub struct VehiclePose {
     pub t_s: f64,
     /// Body origin in local NED, m.
     pub p_ned_m: Vector3<f64>,
+    /// Body velocity in local NED, m/s (carries the position across short gaps).
+    pub v_ned_mps: Vector3<f64>,
     /// Rotation of body FRD vectors into NED.
     pub q_ned_frd: UnitQuaternion<f64>,
+    /// Body angular rate (FRD), rad/s (carries the attitude across short gaps).
+    pub w_frd_radps: Vector3<f64>,
 }
 
 /// Why no pose could be given at a time.
@@ -47,8 +51,9 @@ pub struct PoseHistory {
 }
 
 impl PoseHistory {
-    /// A history keeping at most `capacity` (>= 2) poses; lookups may extrapolate (hold the
-    /// nearest pose) by at most `max_gap_s` outside the kept span.
+    /// A history keeping at most `capacity` (>= 2) poses; lookups may extrapolate by at most
+    /// `max_gap_s` outside the kept span (position carried with the nearest pose's velocity,
+    /// attitude held).
     pub fn new(capacity: usize, max_gap_s: f64) -> Self {
         let capacity = capacity.max(2);
         Self {
@@ -91,7 +96,8 @@ impl PoseHistory {
     }
 
     /// The pose at `t_s`: linear interpolation of the position and slerp of the attitude between
-    /// the two kept poses around `t_s`; the nearest pose within `max_gap_s` outside the span.
+    /// the two kept poses around `t_s`; within `max_gap_s` outside the span, the nearest pose
+    /// with its position carried by its velocity, `p + v (t − t_pose)`.
     pub fn at(&self, t_s: f64) -> Result<VehiclePose, PoseLookupError> {
         let (first, last) = match (self.poses.front(), self.poses.back()) {
             (Some(f), Some(l)) => (*f, *l),
@@ -108,14 +114,14 @@ impl PoseHistory {
         }
         if t_s <= first.t_s {
             return if first.t_s - t_s <= self.max_gap_s {
-                Ok(VehiclePose { t_s, ..first })
+                Ok(first.carried_to(t_s))
             } else {
                 Err(out_of_range())
             };
         }
         if t_s >= last.t_s {
             return if t_s - last.t_s <= self.max_gap_s {
-                Ok(VehiclePose { t_s, ..last })
+                Ok(last.carried_to(t_s))
             } else {
                 Err(out_of_range())
             };
@@ -135,8 +141,24 @@ impl PoseHistory {
         Ok(VehiclePose {
             t_s,
             p_ned_m: a.p_ned_m.lerp(&b.p_ned_m, s),
+            v_ned_mps: a.v_ned_mps.lerp(&b.v_ned_mps, s),
             q_ned_frd: q,
+            w_frd_radps: a.w_frd_radps.lerp(&b.w_frd_radps, s),
         })
+    }
+}
+
+impl VehiclePose {
+    /// This pose moved to `t_s` at its velocity and body rate:
+    /// `p + v Δt`, `q ⊗ exp(ω Δt)` (ω in FRD).
+    pub fn carried_to(&self, t_s: f64) -> VehiclePose {
+        let dt = t_s - self.t_s;
+        VehiclePose {
+            t_s,
+            p_ned_m: self.p_ned_m + self.v_ned_mps * dt,
+            q_ned_frd: self.q_ned_frd * UnitQuaternion::from_scaled_axis(self.w_frd_radps * dt),
+            ..*self
+        }
     }
 }
 
@@ -148,7 +170,9 @@ mod tests {
         VehiclePose {
             t_s: t,
             p_ned_m: Vector3::new(n, 0.0, -1.0),
+            v_ned_mps: Vector3::zeros(),
             q_ned_frd: UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
+            w_frd_radps: Vector3::zeros(),
         }
     }
 
@@ -168,6 +192,33 @@ mod tests {
             h.at(f64::NAN),
             Err(PoseLookupError::OutOfRange { .. })
         ));
+    }
+
+    #[test]
+    fn given_moving_pose_when_extrapolated_then_position_follows_velocity() {
+        // Given one pose at 1 s moving east at 2 m/s
+        let mut h = PoseHistory::new(4, 0.05);
+        h.push(VehiclePose {
+            v_ned_mps: Vector3::new(0.0, 2.0, 0.0),
+            ..pose(1.0, 0.0, 0.0)
+        });
+        // When asked 30 ms later and 10 ms earlier
+        // Then the position moved 6 cm east, and 2 cm west
+        assert!((h.at(1.03).unwrap().p_ned_m.y - 0.06).abs() < 1e-12);
+        assert!((h.at(0.99).unwrap().p_ned_m.y + 0.02).abs() < 1e-12);
+    }
+
+    #[test]
+    fn given_yawing_pose_when_extrapolated_then_attitude_follows_body_rate() {
+        // Given a level pose yawing at 1 rad/s
+        let mut h = PoseHistory::new(4, 0.05);
+        h.push(VehiclePose {
+            w_frd_radps: Vector3::new(0.0, 0.0, 1.0),
+            ..pose(1.0, 0.0, 0.0)
+        });
+        // When asked 40 ms later, then the yaw is 0.04 rad
+        let yaw = h.at(1.04).unwrap().q_ned_frd.euler_angles().2;
+        assert!((yaw - 0.04).abs() < 1e-12, "{yaw}");
     }
 
     #[test]
