@@ -358,6 +358,10 @@ impl Lander {
             return out;
         };
         let yaw = self.yaw_setpoint(&v.p_ned_m, platform.as_ref());
+        let max_tilt_rad = match (fsm_out.state, platform.as_ref()) {
+            (FlightState::Landing, Some(pf)) => self.touchdown_tilt_limit(&v, pf),
+            _ => None,
+        };
         let control = self.blsc.update(
             now_s,
             &BlscInput {
@@ -366,12 +370,30 @@ impl Lander {
                 reference,
                 platform: platform.map(|e| e.state),
                 yaw_sp_rad: yaw,
+                max_tilt_rad,
             },
         );
         out.command = LanderCommand::Setpoint(control.setpoint);
         out.reference = Some(reference);
         out.control = Some(control);
         out
+    }
+
+    /// The touchdown tilt limit when the vehicle is in the touchdown zone: centre of mass less
+    /// than `control.touchdown_zone_height_m` above the deck and within
+    /// `control.touchdown_zone_radius_m` (horizontally) of the touchdown point.
+    fn touchdown_tilt_limit(&self, v: &VehicleState, pf: &PlatformEstimate) -> Option<f64> {
+        let c = &self.params.control;
+        let height_m = -v.p_ned_m.z - self.params.platform.deck_height_m;
+        let touchdown = crate::planning::landing_target(
+            &self.params.planner,
+            &pf.state,
+            self.params.platform.deck_height_m,
+            0.0,
+        );
+        let d_m = (touchdown.p_ned_m.xy() - v.p_ned_m.xy()).norm();
+        (height_m < c.touchdown_zone_height_m && d_m < c.touchdown_zone_radius_m)
+            .then_some(c.touchdown_max_tilt_rad)
     }
 
     fn hold(v: &VehicleState) -> Reference {

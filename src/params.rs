@@ -145,6 +145,15 @@ pub struct ControlParams {
     pub eta_z_mps2: f64,
     /// Cap on the switching gain K, m/s² (keeps the command inside the actuator limits).
     pub k_max_mps2: f64,
+    /// Landing, near the deck: tilt limit that replaces `vehicle.max_tilt_deg` (file key
+    /// `touchdown_max_tilt_deg`): the feet must meet the deck nearly level.
+    #[serde(rename = "touchdown_max_tilt_deg", deserialize_with = "deg_to_rad")]
+    pub touchdown_max_tilt_rad: f64,
+    /// Landing: the touchdown tilt limit applies below this height of the centre of mass above
+    /// the deck (and within `touchdown_zone_radius_m` of the touchdown point), m.
+    pub touchdown_zone_height_m: f64,
+    /// Landing: horizontal radius around the touchdown point of the touchdown tilt limit, m.
+    pub touchdown_zone_radius_m: f64,
 }
 
 /// MPC planner (paper II-B, eq. 1).
@@ -163,8 +172,12 @@ pub struct PlannerParams {
     pub j_max_mps3: f64,
     /// Minimum-jerk horizon over minimum-time horizon (>= 1): slack that keeps the plan smooth.
     pub min_jerk_time_factor: f64,
-    /// Search: assumed UAV cruise speed for the rendezvous prediction, m/s.
+    /// Search: mean approach speed relative to the moving rendezvous point (the Search horizon
+    /// is at least the distance to go in the platform's frame over this speed), m/s.
     pub search_cruise_speed_mps: f64,
+    /// Landing, minimum jerk: mean approach speed relative to the platform (the horizon is at
+    /// least the distance to go in the platform's frame over this speed), m/s.
+    pub landing_approach_speed_mps: f64,
     /// Search: rendezvous offset behind the platform, so the front camera sees the tag, m.
     pub search_offset_behind_m: f64,
     /// Search: rendezvous height above the deck, m.
@@ -179,8 +192,6 @@ pub struct PlannerParams {
     pub latency_s: f64,
     /// Landing: below this UAV-target distance the objective switches to minimum time, m.
     pub min_time_switch_distance_m: f64,
-    /// Rendezvous fixed-point iterations (meeting time) per replan.
-    pub rendezvous_iterations: usize,
 }
 
 /// Platform EKF (paper II-D).
@@ -610,6 +621,23 @@ impl Params {
         pos("control.eta_xy_mps2", c.eta_xy_mps2, 20.0)?;
         pos("control.eta_z_mps2", c.eta_z_mps2, 20.0)?;
         pos("control.k_max_mps2", c.k_max_mps2, 50.0)?;
+        check_range(
+            "control.touchdown_max_tilt_deg",
+            c.touchdown_max_tilt_rad.to_degrees(),
+            2.0,
+            self.vehicle.max_tilt_rad.to_degrees(),
+            false,
+        )?;
+        nonneg(
+            "control.touchdown_zone_height_m",
+            c.touchdown_zone_height_m,
+            5.0,
+        )?;
+        nonneg(
+            "control.touchdown_zone_radius_m",
+            c.touchdown_zone_radius_m,
+            10.0,
+        )?;
         if c.k_max_mps2 < c.eta_xy_mps2.max(c.eta_z_mps2) {
             return Err(invalid(
                 "control.k_max_mps2",
@@ -674,6 +702,11 @@ impl Params {
             p.search_cruise_speed_mps,
             50.0,
         )?;
+        pos(
+            "planner.landing_approach_speed_mps",
+            p.landing_approach_speed_mps,
+            50.0,
+        )?;
         nonneg(
             "planner.search_offset_behind_m",
             p.search_offset_behind_m,
@@ -702,13 +735,6 @@ impl Params {
             p.min_time_switch_distance_m,
             50.0,
         )?;
-        if p.rendezvous_iterations == 0 || p.rendezvous_iterations > 20 {
-            return Err(invalid(
-                "planner.rendezvous_iterations",
-                p.rendezvous_iterations,
-                "[1, 20]",
-            ));
-        }
 
         let e = &self.ekf;
         pos("ekf.sigma_accel_mps2", e.sigma_accel_mps2, 50.0)?;

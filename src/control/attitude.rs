@@ -57,6 +57,20 @@ impl AttitudeMapper {
     /// Attitude and thrust for the specific force `f_ned_mps2` (thrust / mass, NED; hover is
     /// (0, 0, −g)) with heading `yaw_rad` (from north towards east).
     pub fn map(&self, f_ned_mps2: &Vector3<f64>, yaw_rad: f64) -> AttitudeSetpoint {
+        self.map_with_tilt(f_ned_mps2, yaw_rad, None)
+    }
+
+    /// As [`AttitudeMapper::map`], with a tighter tilt limit when `max_tilt_rad` is given (a
+    /// looser one than the vehicle's is ignored).
+    pub fn map_with_tilt(
+        &self,
+        f_ned_mps2: &Vector3<f64>,
+        yaw_rad: f64,
+        max_tilt_rad: Option<f64>,
+    ) -> AttitudeSetpoint {
+        let tan_tilt = max_tilt_rad
+            .filter(|t| t.is_finite() && *t > 0.0)
+            .map_or(self.tan_tilt, |t| t.tan().min(self.tan_tilt));
         let f_min = self.thrust_min_norm * self.b_hat_mps2;
         let f_max = self.thrust_max_norm * self.b_hat_mps2;
         let finite = f_ned_mps2.iter().all(|v| v.is_finite());
@@ -69,7 +83,7 @@ impl AttitudeMapper {
         let mut h = Vector3::new(f_in.x, f_in.y, 0.0);
         let mut tilt_limited = false;
         let mut thrust_saturated = -f_in.z < f_min || !finite;
-        let h_max = up * self.tan_tilt;
+        let h_max = up * tan_tilt;
         if h.norm() > h_max {
             h *= h_max / h.norm();
             tilt_limited = true;

@@ -50,6 +50,8 @@ pub struct BlscInput {
     pub platform: Option<PlatformState>,
     /// Heading setpoint, rad (from north towards east).
     pub yaw_sp_rad: f64,
+    /// A tilt limit tighter than the vehicle's for this tick (touchdown), rad.
+    pub max_tilt_rad: Option<f64>,
 }
 
 /// Controller output for one tick.
@@ -234,7 +236,9 @@ impl Blsc {
         let sat = s.component_div(&self.phi).map(|x| x.clamp(-1.0, 1.0));
         let a_cmd = r.a_ned_mps2 - self.lambda.component_mul(&e_v) - f_hat - k.component_mul(&sat);
         let f_thrust = a_cmd - Vector3::new(0.0, 0.0, GRAVITY_MPS2);
-        let setpoint = self.mapper.map(&f_thrust, input.yaw_sp_rad);
+        let setpoint = self
+            .mapper
+            .map_with_tilt(&f_thrust, input.yaw_sp_rad, input.max_tilt_rad);
         self.status.ticks += 1;
         if (0..3).any(|i| s[i].abs() > self.phi[i]) {
             self.status.outside_layer_ticks += 1;
@@ -286,6 +290,7 @@ mod tests {
                 v_ned_mps: Vector3::zeros(),
                 reference: hold(Vector3::new(0.0, 0.0, -1.0)),
                 platform: None,
+                max_tilt_rad: None,
                 yaw_sp_rad: 0.0,
             },
         );
@@ -306,6 +311,7 @@ mod tests {
                 v_ned_mps: Vector3::zeros(),
                 reference: hold(Vector3::new(0.0, 0.0, -1.0)),
                 platform: None,
+                max_tilt_rad: None,
                 yaw_sp_rad: 0.0,
             },
         );
@@ -338,6 +344,7 @@ mod tests {
             },
             platform: Some(pf),
             yaw_sp_rad: 0.0,
+            max_tilt_rad: None,
         };
         let a = turb.update(0.0, &input);
         let b = std_.update(0.0, &input);
@@ -411,6 +418,7 @@ mod tests {
                     v_ned_mps: vel,
                     reference: reference(t),
                     platform: Some(pf),
+                    max_tilt_rad: None,
                     yaw_sp_rad: 0.0,
                 },
             );

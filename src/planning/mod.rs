@@ -77,7 +77,7 @@ pub use solver::{
     MinTimeSeed, Objective, PlanFailure, SolveInfo, TrajectorySolver, BOUND_REL_TOL,
     TERMINAL_ABS_TOL,
 };
-pub use targets::{landing_target, rendezvous_target, TargetPrediction};
+pub use targets::{landing_target, search_target};
 pub use trajectory::{KinematicState, Trajectory, TrajectorySample};
 
 use crate::estimation::PlatformState;
@@ -217,8 +217,6 @@ pub struct Planner {
     fallback_candidate: Trajectory,
     status: PlannerStatus,
     last_success_s: Option<f64>,
-    /// Last Search meeting time and when it was predicted (warm start of the fixed point).
-    last_meeting: Option<(f64, f64)>,
 }
 
 fn positive(key: &'static str, v: f64) -> Result<(), PlanError> {
@@ -276,7 +274,6 @@ impl Planner {
             fallback_candidate: Trajectory::with_capacity(params.dt_s, cap),
             status: PlannerStatus::initial(),
             last_success_s: None,
-            last_meeting: None,
         })
     }
 
@@ -286,7 +283,6 @@ impl Planner {
         self.current_mode = None;
         self.status = PlannerStatus::initial();
         self.last_success_s = None;
-        self.last_meeting = None;
     }
 
     /// The current plan, if any.
@@ -304,51 +300,14 @@ impl Planner {
         &mut self.solver
     }
 
-    /// Remaining steps of the current plan at `now_s` if it was made in `mode` (the warm hint).
-    fn remaining_steps(&self, now_s: f64, mode: PlanMode) -> Option<usize> {
-        let t = self.current.as_ref()?;
-        if self.current_mode != Some(mode) {
-            return None;
-        }
-        let rem = ((t.t_end_s() - now_s) / self.params.dt_s).round();
-        (rem >= 2.0).then_some(rem as usize)
-    }
-
     /// Replans at `now_s` for `input`. On failure the previous plan is kept and reported.
     pub fn update(&mut self, now_s: f64, input: &PlanInput) -> PlanOutput<'_> {
         let a_max = self.params.a_max_mps2;
         let mut x0 = input.uav;
         x0.a_ned_mps2 = x0.a_ned_mps2.map(|a| a.clamp(-a_max, a_max));
-        let hint = self.remaining_steps(now_s, input.mode);
         let (result, target, lead, residual) = match input.mode {
-            PlanMode::Search => {
-                let t_init = self
-                    .last_meeting
-                    .map_or(0.0, |(t, at)| (t - (now_s - at)).max(0.0));
-                let pred = rendezvous_target(
-                    &self.params,
-                    &input.platform,
-                    input.deck_height_m,
-                    &x0.p_ned_m,
-                    t_init,
-                );
-                self.last_meeting = Some((pred.lead_time_s, now_s));
-                let r = self.solver.solve_into(
-                    &x0,
-                    &pred.state,
-                    Objective::MinTime,
-                    hint,
-                    now_s,
-                    &mut self.candidate,
-                );
-                (
-                    r.map(|i| (i, false)),
-                    pred.state,
-                    pred.lead_time_s,
-                    pred.residual_s,
-                )
-            }
-            PlanMode::Landing => self.plan_landing(now_s, &x0, input, hint),
+            PlanMode::Search => self.plan_to_platform(now_s, &x0, input, PlanMode::Search),
+            PlanMode::Landing => self.plan_to_platform(now_s, &x0, input, PlanMode::Landing),
         };
         self.status.mode = Some(input.mode);
         self.status.lead_time_s = lead;
@@ -407,29 +366,35 @@ impl Planner {
         }
     }
 
-    /// Landing: the touchdown point predicted for the plan's own end, objective by distance.
+    /// Search and Landing: a final state on the moving platform, predicted for the plan's own
+    /// end, objective by mode and distance.
     ///
     /// Every candidate horizon N is solved against the target predicted for *that* horizon,
-    /// x_f(now + latency + N dt), so the plan always ends where the platform will be when it
-    /// ends (a target predicted for another duration misses by v_platform times the difference:
-    /// 0.5-1 m in a tail chase, into the plate).
+    /// x_f(now + latency + N dt) (Search: the rendezvous point behind the platform; Landing:
+    /// the touchdown point), so the plan always ends where that point will be when the plan
+    /// ends. A target predicted for another duration misses by v_platform times the
+    /// difference: measured 0.5-1 m in a tail chase, into the plate, with a fixed point on the
+    /// duration that diverged.
     ///
     /// The first N comes from Ruckig's time-optimal duration of the problem seen from a frame
     /// moving with the platform's present velocity v_p (x0' = (p0, v0 − v_p, a0),
     /// x_f' = (x_f(latency), v_f − v_p, 0)): for a platform driving straight that relative
     /// problem *is* the meeting problem (a constant-velocity frame shift keeps accelerations and
-    /// jerks), so no fixed-point iteration on the duration is needed. Minimum jerk stretches it
-    /// to max(horizon_steps, ceil(min_jerk_time_factor N)); minimum time solves at N and, when
-    /// the discretisation or the platform's turn makes N infeasible, at N + 1, ... (at most
-    /// [`MIN_TIME_EXTRA_STEPS`] more).
+    /// jerks), so no iteration on the duration is needed. Minimum jerk (Search, and Landing
+    /// beyond `min_time_switch_distance_m`) stretches it to
+    /// max(horizon_steps, ceil(min_jerk_time_factor N), d' / (c dt)) with d' the distance to go
+    /// in the moving frame and c `search_cruise_speed_mps` or `landing_approach_speed_mps` (a
+    /// cap on the mean approach speed relative to the platform); minimum time solves at N and, when the discretisation or the
+    /// platform's turn makes N infeasible, at N + 1, ... (at most [`MIN_TIME_EXTRA_STEPS`]
+    /// more). An infeasible minimum-jerk horizon falls back to minimum time.
     /// Returns the info and whether the result sits in `fallback_candidate` (never, here).
     #[allow(clippy::type_complexity)]
-    fn plan_landing(
+    fn plan_to_platform(
         &mut self,
         now_s: f64,
         x0: &KinematicState,
         input: &PlanInput,
-        _hint: Option<usize>,
+        mode: PlanMode,
     ) -> (
         Result<(SolveInfo, bool), PlanFailure>,
         KinematicState,
@@ -439,14 +404,22 @@ impl Planner {
         let p = self.params.clone();
         let dt = p.dt_s;
         let lat = p.latency_s;
-        let target_at = |t: f64| landing_target(&p, &input.platform, input.deck_height_m, lat + t);
-        // The switch uses the UAV-tag distance d of eq. 1 now (touchdown point not predicted).
-        let d_now_m = (landing_target(&p, &input.platform, input.deck_height_m, 0.0).p_ned_m
-            - x0.p_ned_m)
-            .norm();
-        let min_jerk = d_now_m > p.min_time_switch_distance_m;
-        let v_p = targets::platform_velocity_ned_mps(&input.platform);
+        let target_at = |t: f64| match mode {
+            PlanMode::Search => search_target(&p, &input.platform, input.deck_height_m, lat + t),
+            PlanMode::Landing => landing_target(&p, &input.platform, input.deck_height_m, lat + t),
+        };
         let xf_lat = target_at(0.0);
+        let min_jerk = match mode {
+            PlanMode::Search => true,
+            // The switch uses the UAV-tag distance d of eq. 1 now (touchdown point not
+            // predicted).
+            PlanMode::Landing => {
+                (landing_target(&p, &input.platform, input.deck_height_m, 0.0).p_ned_m - x0.p_ned_m)
+                    .norm()
+                    > p.min_time_switch_distance_m
+            }
+        };
+        let v_p = targets::platform_velocity_ned_mps(&input.platform);
         let x0_rel = KinematicState {
             v_ned_mps: x0.v_ned_mps - v_p,
             ..*x0
@@ -484,7 +457,14 @@ impl Planner {
             (r, xf)
         };
         let first = if min_jerk {
-            ((p.min_jerk_time_factor * n_mt as f64).ceil() as usize).max(p.horizon_steps)
+            let speed = match mode {
+                PlanMode::Search => p.search_cruise_speed_mps,
+                PlanMode::Landing => p.landing_approach_speed_mps,
+            };
+            let cruise = ((xf_rel.p_ned_m - x0_rel.p_ned_m).norm() / (speed * dt)).ceil() as usize;
+            ((p.min_jerk_time_factor * n_mt as f64).ceil() as usize)
+                .max(p.horizon_steps)
+                .max(cruise)
         } else {
             n_mt
         }
@@ -497,10 +477,10 @@ impl Planner {
             // is not monotone in N): the smallest feasible N from the relative-frame bound up.
             as_min_time = true;
             steps = n_mt.clamp(2, p.max_steps);
-            let last = (steps + MIN_TIME_EXTRA_STEPS).min(p.max_steps);
             if steps == first {
                 steps += 1;
             }
+            let last = (n_mt + MIN_TIME_EXTRA_STEPS).min(p.max_steps);
             while steps <= last {
                 let (r2, t2) = attempt(self, steps, &mut tally);
                 r = r2;
