@@ -2,6 +2,7 @@
 //!
 //! ```text
 //!  StandBy --(hover reached and held, platform estimate available)--> Search
+//!  StandBy --(above landing_min_height_m, tag bundle detected)--> Landing
 //!  Search  --(tag bundle detected)--> Landing
 //!  Landing --(no detection for lost_detection_timeout_s, paper 0.8 s)--> Search
 //!  Landing --(distance to touchdown point and relative speed under thresholds)--> End
@@ -409,6 +410,19 @@ impl Fsm {
         match self.state {
             FlightState::StandBy => {
                 let height_m = input.home_ned_m.z - v.p_ned_m.z;
+                // The tag already in view and high enough: straight to Landing (no hover, no
+                // Search).
+                if height_m >= self.p.landing_min_height_m {
+                    if let Some(t) = input
+                        .last_detection_s
+                        .filter(|t| now_s - t <= self.p.lost_detection_timeout_s)
+                    {
+                        return Some((
+                            FlightState::Landing,
+                            TransitionReason::TagDetected { t_detection_s: t },
+                        ));
+                    }
+                }
                 if (height_m - self.p.takeoff_height_m).abs() <= self.p.takeoff_tolerance_m {
                     let since = *self.hover_since_s.get_or_insert(now_s);
                     if now_s - since >= self.p.standby_hold_s && input.platform.is_some() {
@@ -554,6 +568,27 @@ mod tests {
             TransitionReason::TakeoffComplete { .. }
         ));
         assert!(tr.reason.to_string().contains("take-off complete"));
+    }
+
+    #[test]
+    fn given_tag_in_view_at_takeoff_height_then_standby_to_landing_without_hover() {
+        // Given a fresh detection while climbing
+        let p = params();
+        let mut f = Fsm::new(&p).unwrap();
+        let mut low = hovering(0.0, 0.3);
+        low.last_detection_s = Some(0.0);
+        // When still below the minimum height, then it keeps climbing
+        assert!(f.update(0.0, &low).transition.is_none());
+        // When the height is reached with the detection still fresh
+        let mut at = hovering(0.2, p.fsm.takeoff_height_m);
+        at.last_detection_s = Some(0.1);
+        let tr = f.update(0.2, &at).transition.unwrap();
+        // Then it goes straight to Landing, with the detection as the reason
+        assert_eq!(
+            (tr.from, tr.to),
+            (FlightState::StandBy, FlightState::Landing)
+        );
+        assert!(matches!(tr.reason, TransitionReason::TagDetected { .. }));
     }
 
     #[test]

@@ -234,6 +234,9 @@ pub struct FsmParams {
     pub takeoff_climb_speed_mps: f64,
     /// Stand By: altitude error under which the hover counts as reached, m.
     pub takeoff_tolerance_m: f64,
+    /// Stand By: with the tag bundle in view, Landing may start once this high above the start
+    /// point (before the take-off height is reached), m.
+    pub landing_min_height_m: f64,
     /// Stand By: time to hold the hover before Search, s.
     pub standby_hold_s: f64,
     /// Landing: back to Search when the last detection is older than this, s (paper: 0.8).
@@ -787,6 +790,13 @@ impl Params {
             5.0,
         )?;
         pos("fsm.takeoff_tolerance_m", f.takeoff_tolerance_m, 5.0)?;
+        check_range(
+            "fsm.landing_min_height_m",
+            f.landing_min_height_m,
+            0.0,
+            f.takeoff_height_m,
+            false,
+        )?;
         nonneg("fsm.standby_hold_s", f.standby_hold_s, 60.0)?;
         pos(
             "fsm.lost_detection_timeout_s",

@@ -963,7 +963,15 @@ pub fn run_one(
             next_ctrl_s += ctrl_dt;
             app.tick(now, &mut to_sim);
             if opts.trace {
-                if let Some((state, r, e, nv, rp)) = app.last_tick.take() {
+                let ending = matches!(app.phase, Phase::Ending { .. });
+                let row = app.last_tick.take().or(ending.then_some((
+                    FlightState::End,
+                    [f64::NAN; 3],
+                    [f64::NAN; 4],
+                    0,
+                    [f64::NAN; 6],
+                )));
+                if let Some((state, r, e, nv, rp)) = row {
                     let q = world.quad_state();
                     let p = world.platform_pose();
                     trace.push(TraceRow {
