@@ -371,8 +371,11 @@ struct App {
     est_platform_v: Option<Vector2<f64>>,
     end_est_rel_speed_mps: Option<f64>,
     /// The last flying tick: FSM state, reference, platform estimate, vision fused.
-    last_tick: Option<(FlightState, [f64; 3], [f64; 4], u8, [f64; 6])>,
+    last_tick: Option<LastTick>,
 }
+
+/// [`App::last_tick`]: FSM state, reference, platform estimate, vision fused, accepted replan.
+type LastTick = (FlightState, [f64; 3], [f64; 4], u8, [f64; 6]);
 
 impl App {
     fn new(params: &Params, variant: ControllerVariant) -> Result<Self, RunError> {
