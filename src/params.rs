@@ -376,6 +376,19 @@ pub struct VisionParams {
     /// When a frame has no bundle tag at `decimation`, search it again at this decimation
     /// (finds the big tag at the far end of the range; 0 = never).
     pub fallback_decimation: f64,
+    /// Region-of-interest detection: once the bundle was measured, the next frames are searched
+    /// first in a crop around the tags predicted from the last measurement; the full frame is
+    /// searched only when there is no recent measurement or the crop finds no bundle tag.
+    pub roi_enable: bool,
+    /// Crop margin on each side of the predicted tags, in edge lengths of the largest tracked
+    /// tag (px per px), multiplied by the frames since the last measurement.
+    pub roi_margin_factor: f64,
+    /// Smallest crop margin on each side, px (multiplied by the frames since the last
+    /// measurement like the proportional one).
+    pub roi_min_margin_px: f64,
+    /// The crop is used for frames up to this many frames after the last measurement (frame id
+    /// difference); older, the full frame is searched.
+    pub roi_max_age_frames: u32,
     /// libapriltag `qtp.min_white_black_diff`: smallest grey-level contrast of a quad edge;
     /// above the sensor noise it drops the noise clusters early (faster).
     pub min_white_black_diff: u32,
@@ -970,6 +983,21 @@ impl Params {
                 false,
             )?;
         }
+        check_range(
+            "vision.roi_margin_factor",
+            v.roi_margin_factor,
+            0.0,
+            10.0,
+            false,
+        )?;
+        nonneg("vision.roi_min_margin_px", v.roi_min_margin_px, 1000.0)?;
+        if !(1..=100).contains(&v.roi_max_age_frames) {
+            return Err(invalid(
+                "vision.roi_max_age_frames",
+                v.roi_max_age_frames,
+                "[1, 100]",
+            ));
+        }
         if !(1..=255).contains(&v.min_white_black_diff) {
             return Err(invalid(
                 "vision.min_white_black_diff",
@@ -1150,6 +1178,27 @@ mod tests {
             msg.contains("vision.tag_ids[1]") && msg.contains("distinct"),
             "{msg}"
         );
+        let text = with("roi_max_age_frames = 3", "roi_max_age_frames = 0");
+        let msg = Params::from_toml_str(&text, "f.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("vision.roi_max_age_frames") && msg.contains("[1, 100]"),
+            "{msg}"
+        );
+        let text = with("roi_margin_factor = 0.5", "roi_margin_factor = -1.0");
+        let msg = Params::from_toml_str(&text, "f.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("vision.roi_margin_factor") && msg.contains("[0, 10]"),
+            "{msg}"
+        );
+        let text = with("roi_min_margin_px = 24.0", "roi_min_margin_px = nan");
+        let msg = Params::from_toml_str(&text, "f.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("vision.roi_min_margin_px"), "{msg}");
         let text = with("pnp_method = \"ippe_lm\"", "pnp_method = \"epnp\"");
         let msg = Params::from_toml_str(&text, "f.toml")
             .unwrap_err()

@@ -1,5 +1,11 @@
 //! Tag detection with libapriltag (Debian's 3.3 through the `apriltag` crate): only the bundle's
 //! tag36h11 ids are kept; everything else is counted and dropped.
+//!
+//! A search runs on the full frame or on a crop (region of interest, [`PixelRect`]) copied into
+//! a cached libapriltag image of the crop's size; corners found in a crop are shifted back to
+//! full-image coordinates. Crops start on a grid of whole libapriltag threshold tiles at every
+//! decimation used, so away from the crop's edges libapriltag segments exactly the same pixels
+//! as on the full frame.
 
 use super::error::VisionError;
 use super::frame::Frame;
@@ -32,6 +38,61 @@ pub struct TagObservation {
     pub hamming: u32,
 }
 
+/// A pixel rectangle of the image: columns `x0 .. x0 + width`, rows `y0 .. y0 + height`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct PixelRect {
+    /// First column, px.
+    pub x0: u32,
+    /// First row, px.
+    pub y0: u32,
+    /// Columns, px.
+    pub width: u32,
+    /// Rows, px.
+    pub height: u32,
+}
+
+impl PixelRect {
+    /// The pixels whose centres (OpenCV convention: pixel `i` centred at `i`) lie in
+    /// `[u_min, u_max] x [v_min, v_max]`, clipped to a `width_px x height_px` image. `None` when
+    /// a bound is not finite or nothing of the image is covered.
+    pub fn covering(
+        u_min: f64,
+        v_min: f64,
+        u_max: f64,
+        v_max: f64,
+        width_px: u32,
+        height_px: u32,
+    ) -> Option<Self> {
+        if ![u_min, v_min, u_max, v_max].iter().all(|x| x.is_finite()) {
+            return None;
+        }
+        let span = |lo: f64, hi: f64, n: u32| -> Option<(u32, u32)> {
+            let first = lo.ceil().max(0.0);
+            let last = hi.floor().min(f64::from(n) - 1.0);
+            // Both are whole numbers in [0, n - 1] here: the casts are exact.
+            (first <= last).then(|| (first as u32, (last - first) as u32 + 1))
+        };
+        let (x0, width) = span(u_min, u_max, width_px)?;
+        let (y0, height) = span(v_min, v_max, height_px)?;
+        Some(Self {
+            x0,
+            y0,
+            width,
+            height,
+        })
+    }
+
+    /// Pixel count.
+    pub fn area(&self) -> u64 {
+        u64::from(self.width) * u64::from(self.height)
+    }
+}
+
+/// Crop widths and heights are rounded up to a multiple of this (fewer sizes to cache), px.
+const CROP_SIZE_STEP_PX: u32 = 32;
+/// Crop images kept (one per size, least recently used dropped first).
+const CROP_CACHE_LEN: usize = 16;
+
 /// Counts of one detection run.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub struct DetectCounts {
@@ -49,6 +110,18 @@ pub struct DetectCounts {
     pub at_border: u32,
     /// Whether the fallback decimation was used (no bundle tag at the normal one).
     pub fallback: bool,
+    /// The crop searched first (after alignment), if any.
+    pub roi: Option<PixelRect>,
+    /// A bundle id was found in the crop with a corner near one of the crop's inner edges (the
+    /// tag may be cut by the crop): the full frame was searched.
+    pub roi_cut: bool,
+    /// The crop's tags moved so far from where the last measurement predicted them that another
+    /// bundle tag may lie outside the crop: the full frame was searched (set by
+    /// [`crate::vision::VisionPipeline`]).
+    pub roi_moved: bool,
+    /// The full frame was searched (no crop, or the crop gave no usable bundle tag). The other
+    /// counts are those of the search whose tags were returned.
+    pub full_frame: bool,
 }
 
 /// libapriltag detector configured from the params, with its image buffer.
@@ -63,6 +136,12 @@ pub struct TagDetector {
     decimation: f32,
     fallback_decimation: f32,
     kept: Vec<TagObservation>,
+    /// Cached crop images, most recently used last.
+    crops: Vec<Image>,
+    /// Crop origins are multiples of this, px.
+    crop_align_px: u32,
+    /// A bundle corner closer than this to an inner crop edge marks the crop as cut, px.
+    crop_edge_px: f64,
 }
 
 impl std::fmt::Debug for TagDetector {
@@ -106,6 +185,14 @@ impl TagDetector {
         let image = Image::zeros_with_stride(w, h, w).map_err(|e| VisionError::Detector {
             reason: format!("image buffer {w}x{h}: {e}"),
         })?;
+        let decimation = vision.decimation as f32;
+        let fallback_decimation = vision.fallback_decimation as f32;
+        let mut crop_align_px = tile_px(decimation);
+        let mut largest = decimation;
+        if fallback_enabled(decimation, fallback_decimation) {
+            crop_align_px = lcm(crop_align_px, tile_px(fallback_decimation));
+            largest = largest.max(fallback_decimation);
+        }
         Ok(Self {
             detector,
             image,
@@ -114,19 +201,117 @@ impl TagDetector {
             ids: vision.tag_ids.clone(),
             min_margin: vision.min_decision_margin as f32,
             border_px: vision.border_margin_px,
-            decimation: vision.decimation as f32,
-            fallback_decimation: vision.fallback_decimation as f32,
+            decimation,
+            fallback_decimation,
             kept: Vec::with_capacity(2 * vision.tag_ids.len() + 4),
+            crops: Vec::with_capacity(CROP_CACHE_LEN),
+            crop_align_px,
+            // Two threshold tiles of the largest decimation: libapriltag's local threshold of
+            // a pixel uses the tiles around its own, which a crop edge cuts off.
+            crop_edge_px: 8.0 * f64::from(largest.max(1.0)),
         })
     }
 
-    /// Detects the bundle's tags in `frame` (which must have the camera's size). The returned
-    /// slice is valid until the next call.
+    /// A bundle corner found in a crop closer than this to one of the crop's inner edges (not
+    /// the image's) marks the crop as cut ([`DetectCounts::roi_cut`]), px.
+    pub fn crop_edge_px(&self) -> f64 {
+        self.crop_edge_px
+    }
+
+    /// The crop actually searched for `roi`: clipped to the image, its origin moved down to
+    /// the tile grid ([`Self::new`]), its size rounded up to a multiple of 32 px within the
+    /// image. `None` when `roi` covers no pixel of the image or the crop would be the whole
+    /// image.
+    pub fn aligned_roi(&self, roi: &PixelRect) -> Option<PixelRect> {
+        let (w, h) = (self.width_px, self.height_px);
+        let x1 = roi.x0.saturating_add(roi.width).min(w);
+        let y1 = roi.y0.saturating_add(roi.height).min(h);
+        if roi.x0 >= x1 || roi.y0 >= y1 {
+            return None;
+        }
+        let a = self.crop_align_px.max(1);
+        let (x0, y0) = (roi.x0 / a * a, roi.y0 / a * a);
+        let q = CROP_SIZE_STEP_PX;
+        let width = ((x1 - x0).div_ceil(q) * q).min(w - x0);
+        let height = ((y1 - y0).div_ceil(q) * q).min(h - y0);
+        if width == w && height == h {
+            return None;
+        }
+        Some(PixelRect {
+            x0,
+            y0,
+            width,
+            height,
+        })
+    }
+
+    /// Detects the bundle's tags in the whole of `frame` (which must have the camera's size).
+    /// The returned slice is valid until the next call.
     pub fn detect(
         &mut self,
         frame: &Frame,
     ) -> Result<(&[TagObservation], DetectCounts), VisionError> {
+        self.detect_in(frame, None)
+    }
+
+    /// Detects the bundle's tags in `frame`, first in the crop `roi` (see
+    /// [`Self::aligned_roi`]; at the normal decimation, then at the fallback one), then, when
+    /// the crop gives no bundle tag or one that may be cut by the crop's edge, in the full
+    /// frame (normal, then fallback decimation). Corners are in full-image coordinates either
+    /// way. An empty or outside `roi` means the full frame. The slice is valid until the next
+    /// call.
+    pub fn detect_in(
+        &mut self,
+        frame: &Frame,
+        roi: Option<PixelRect>,
+    ) -> Result<(&[TagObservation], DetectCounts), VisionError> {
         frame.check(self.width_px, self.height_px)?;
+        let crop = roi.and_then(|r| self.aligned_roi(&r));
+        let mut roi_cut = false;
+        if let Some(rect) = crop {
+            self.copy_crop(frame, rect)?;
+            let mut counts = DetectCounts {
+                roi: Some(rect),
+                ..DetectCounts::default()
+            };
+            self.run(Some(rect), &mut counts);
+            if self.kept.is_empty()
+                && !counts.roi_cut
+                && fallback_enabled(self.decimation, self.fallback_decimation)
+            {
+                self.detector.set_decimation(self.fallback_decimation);
+                counts = DetectCounts {
+                    roi: Some(rect),
+                    fallback: true,
+                    ..DetectCounts::default()
+                };
+                self.run(Some(rect), &mut counts);
+                self.detector.set_decimation(self.decimation);
+            }
+            if !self.kept.is_empty() && !counts.roi_cut {
+                return Ok((&self.kept, counts));
+            }
+            roi_cut = counts.roi_cut;
+        }
+        self.copy_full(frame);
+        let mut counts = DetectCounts::default();
+        self.run(None, &mut counts);
+        if self.kept.is_empty() && fallback_enabled(self.decimation, self.fallback_decimation) {
+            self.detector.set_decimation(self.fallback_decimation);
+            counts = DetectCounts {
+                fallback: true,
+                ..DetectCounts::default()
+            };
+            self.run(None, &mut counts);
+            self.detector.set_decimation(self.decimation);
+        }
+        counts.roi = crop;
+        counts.roi_cut = roi_cut;
+        counts.full_frame = true;
+        Ok((&self.kept, counts))
+    }
+
+    fn copy_full(&mut self, frame: &Frame) {
         let w = self.width_px as usize;
         let stride = self.image.stride();
         let dst = self.image.as_slice_mut();
@@ -136,40 +321,91 @@ impl TagDetector {
         {
             row_dst[..w].copy_from_slice(row_src);
         }
-        let mut counts = DetectCounts::default();
-        self.run(&mut counts);
-        if self.kept.is_empty()
-            && self.fallback_decimation > 0.0
-            && self.fallback_decimation != self.decimation
-        {
-            self.detector.set_decimation(self.fallback_decimation);
-            counts = DetectCounts {
-                fallback: true,
-                ..DetectCounts::default()
-            };
-            self.run(&mut counts);
-            self.detector.set_decimation(self.decimation);
-        }
-        Ok((&self.kept, counts))
     }
 
-    fn run(&mut self, counts: &mut DetectCounts) {
-        let detections = self.detector.detect(&self.image);
+    /// Copies `rect` of `frame` into the cached crop image of its size (the last of `crops`).
+    fn copy_crop(&mut self, frame: &Frame, rect: PixelRect) -> Result<(), VisionError> {
+        let (cw, ch) = (rect.width as usize, rect.height as usize);
+        match self
+            .crops
+            .iter()
+            .position(|im| im.width() == cw && im.height() == ch)
+        {
+            Some(i) => {
+                let im = self.crops.remove(i);
+                self.crops.push(im);
+            }
+            None => {
+                if self.crops.len() >= CROP_CACHE_LEN {
+                    self.crops.remove(0);
+                }
+                let im =
+                    Image::zeros_with_stride(cw, ch, cw).map_err(|e| VisionError::Detector {
+                        reason: format!("crop buffer {cw}x{ch}: {e}"),
+                    })?;
+                self.crops.push(im);
+            }
+        }
+        let Some(im) = self.crops.last_mut() else {
+            return Ok(());
+        };
+        let w = self.width_px as usize;
+        let (x0, y0) = (rect.x0 as usize, rect.y0 as usize);
+        let stride = im.stride();
+        for (row_dst, row_src) in im
+            .as_slice_mut()
+            .chunks_exact_mut(stride)
+            .zip(frame.pixels.chunks_exact(w).skip(y0))
+        {
+            row_dst[..cw].copy_from_slice(&row_src[x0..x0 + cw]);
+        }
+        Ok(())
+    }
+
+    /// One libapriltag search of the full image (`crop = None`) or of the crop image (the last
+    /// of `crops`, cut from `crop`), into `kept` and `counts`.
+    fn run(&mut self, crop: Option<PixelRect>, counts: &mut DetectCounts) {
+        let detections = match crop {
+            None => self.detector.detect(&self.image),
+            Some(_) => match self.crops.last() {
+                Some(im) => self.detector.detect(im),
+                None => Vec::new(),
+            },
+        };
         counts.raw = detections.len() as u32;
         self.kept.clear();
+        let (w, h) = (f64::from(self.width_px), f64::from(self.height_px));
+        // Crop offset, and the inner crop edges (libapriltag coordinates, full image) a bundle
+        // corner must keep clear of; the image's own edges are left to the border test.
+        let (ox, oy) = crop.map_or((0.0, 0.0), |r| (f64::from(r.x0), f64::from(r.y0)));
+        let inner = crop.map(|r| {
+            let e = self.crop_edge_px;
+            let (x1, y1) = (f64::from(r.x0 + r.width), f64::from(r.y0 + r.height));
+            [
+                if r.x0 > 0 { ox + e } else { f64::NEG_INFINITY },
+                if r.y0 > 0 { oy + e } else { f64::NEG_INFINITY },
+                if x1 < w { x1 - e } else { f64::INFINITY },
+                if y1 < h { y1 - e } else { f64::INFINITY },
+            ]
+        });
         for d in &detections {
             let id = d.id() as u32;
             let Some(bundle_index) = self.ids.iter().position(|&b| b == id) else {
                 counts.foreign_id += 1;
                 continue;
             };
+            let raw = d.corners().map(|[u, v]| [u + ox, v + oy]);
+            if let Some([l, t, r, b]) = inner {
+                if raw.iter().any(|&[u, v]| u < l || v < t || u > r || v > b) {
+                    counts.roi_cut = true;
+                    continue;
+                }
+            }
             if d.decision_margin() < self.min_margin {
                 counts.low_margin += 1;
                 continue;
             }
-            let raw = d.corners();
             let o = APRILTAG_TO_OPENCV_OFFSET_PX;
-            let (w, h) = (f64::from(self.width_px), f64::from(self.height_px));
             let m = self.border_px;
             // Image area in OpenCV coordinates: [-0.5, w - 0.5] x [-0.5, h - 0.5].
             let inside = raw.iter().all(|&[u, v]| {
@@ -202,5 +438,94 @@ impl TagDetector {
             }
         }
         counts.bundle = self.kept.len() as u32;
+    }
+}
+
+/// Whether a second search at `fallback` is configured.
+fn fallback_enabled(decimation: f32, fallback: f32) -> bool {
+    fallback > 0.0 && fallback != decimation
+}
+
+/// libapriltag's threshold tile (4 px of the decimated image) in full-image px at
+/// `decimation`; a multiple of the decimation step too (1.5 works on 3 x 3 blocks, the integer
+/// factors sample every `factor`-th pixel, other values are truncated to an integer).
+fn tile_px(decimation: f32) -> u32 {
+    if decimation == 1.5 {
+        6
+    } else {
+        4 * (decimation.floor() as u32).max(1)
+    }
+}
+
+fn lcm(a: u32, b: u32) -> u32 {
+    let (mut x, mut y) = (a, b);
+    while y != 0 {
+        (x, y) = (y, x % y);
+    }
+    a.checked_div(x).map_or(0, |q| q * b)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::Params;
+
+    #[test]
+    fn given_decimations_then_crops_align_to_their_threshold_tiles() {
+        assert_eq!(tile_px(2.0), 8);
+        assert_eq!(tile_px(1.5), 6);
+        assert_eq!(tile_px(1.0), 4);
+        assert_eq!(tile_px(3.7), 12, "libapriltag truncates other factors");
+        assert_eq!(lcm(8, 6), 24);
+        assert_eq!(lcm(8, 8), 8);
+        assert_eq!(lcm(0, 8), 0);
+        assert!(fallback_enabled(2.0, 1.5));
+        assert!(!fallback_enabled(2.0, 0.0) && !fallback_enabled(2.0, 2.0));
+    }
+
+    #[test]
+    fn given_rois_when_aligned_then_on_the_grid_inside_the_image_and_covering_them() {
+        let p = Params::defaults().unwrap();
+        let d = TagDetector::new(&p.camera, &p.vision).unwrap();
+        assert_eq!(d.crop_align_px, 24, "decimation 2 and fallback 1.5");
+        let (w, h) = (p.camera.width_px, p.camera.height_px);
+        let mut n = 0;
+        for x0 in (0..w + 40).step_by(37) {
+            for y0 in (0..h + 40).step_by(41) {
+                for (cw, ch) in [(1, 1), (30, 70), (100, 33), (300, 250), (700, 600)] {
+                    let roi = PixelRect {
+                        x0,
+                        y0,
+                        width: cw,
+                        height: ch,
+                    };
+                    let Some(a) = d.aligned_roi(&roi) else {
+                        assert!(
+                            x0 >= w || y0 >= h || (x0 == 0 && y0 == 0 && cw >= w && ch >= h),
+                            "{roi:?} is searched"
+                        );
+                        continue;
+                    };
+                    n += 1;
+                    assert!(a.x0 % 24 == 0 && a.y0 % 24 == 0, "{a:?}");
+                    assert!(
+                        a.x0 + a.width <= w && a.y0 + a.height <= h,
+                        "{a:?} in the image"
+                    );
+                    assert!(a.x0 <= x0 && a.y0 <= y0, "{roi:?} -> {a:?}");
+                    assert!(
+                        a.x0 + a.width >= (x0 + cw).min(w) && a.y0 + a.height >= (y0 + ch).min(h),
+                        "{roi:?} -> {a:?} covers it"
+                    );
+                    assert!(
+                        a.width % CROP_SIZE_STEP_PX == 0 || a.x0 + a.width == w,
+                        "{a:?}: width on the size step or to the image edge"
+                    );
+                    assert!(a.height % CROP_SIZE_STEP_PX == 0 || a.y0 + a.height == h);
+                    assert!(a.width < w || a.height < h, "never the whole image");
+                }
+            }
+        }
+        assert!(n > 500, "{n} crops checked");
     }
 }

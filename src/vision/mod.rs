@@ -6,8 +6,9 @@
 //!    time in the autopilot time base. Sources are chosen by `camera.source`: `sitl:HOST:PORT`
 //!    (the simulator's frame stream, framing in [`source`]), `v4l2:`, `gst:`, `file:` (OpenCV
 //!    `VideoCapture`), `dir:` (PGM/PNG through OpenCV imgcodecs).
-//! 2. [`TagDetector`]: libapriltag tag36h11; only the ids of `vision.tag_ids` are kept, the
-//!    others (and low-margin or duplicated ids) are counted in [`DetectCounts`].
+//! 2. [`TagDetector`]: libapriltag tag36h11 on the full frame or a crop (see *Region of
+//!    interest*); only the ids of `vision.tag_ids` are kept, the others (and low-margin or
+//!    duplicated ids) are counted in [`DetectCounts`].
 //! 3. [`BundlePnp`]: one OpenCV PnP over the corners of every detected bundle tag (4 or 8
 //!    points, all on the plate plane). Default `ippe_lm`: `SOLVEPNP_IPPE`, which returns both
 //!    solutions of the planar ambiguity, then Levenberg-Marquardt on the chosen one. Measured
@@ -22,6 +23,28 @@
 //! 5. [`worker::VisionWorker`]: the detector runs off the control path: a capture thread fills a
 //!    single-slot mailbox (latest frame wins), a detection thread processes the newest frame and
 //!    sends results through a bounded channel (dropped, and counted, when the consumer lags).
+//!
+//! # Region of interest
+//! Once the bundle was measured, the next frames (up to `vision.roi_max_age_frames` later, by
+//! frame id) are searched first in a crop ([`PixelRect`]): the box of the used tags' corners and
+//! of every bundle corner projected with the measured pose (tags out of view or too small
+//! included), grown on each side by `max(roi_min_margin_px, roi_margin_factor x tag edge px)`
+//! times the frames elapsed, clamped to the image. The crop is copied into a cached libapriltag
+//! image of its size (sizes rounded up to 32 px, origins on a 24 px grid: whole threshold tiles
+//! at decimation 2 and 1.5) and its corners are shifted back to full-image coordinates, so the
+//! PnP, covariance and rejections see the same kind of corners. The full frame is searched in
+//! the same call when the crop gives no bundle tag (at the normal, then the fallback
+//! decimation), when a bundle id there has a corner within two threshold tiles of an inner crop
+//! edge (`roi_cut`: it may be cut), or when the found tags moved so far from their prediction
+//! that another bundle tag could lie outside the crop (`roi_moved`). A miss in the crop costs a
+//! full frame but loses no detection; the fallback decimation's second full-frame search runs
+//! only after a full-frame miss (`dynland bench vision` measures both).
+//!
+//! libapriltag is not exactly translation invariant (its quad fit rounds absolute coordinates to
+//! 32-bit floats): the same pixels at another image position give corners up to ~0.15 px apart
+//! (measured on the standard set), and a crop gives the same spread against the full frame. The
+//! same pixels at two crop origins give corners exactly the origin difference apart, and a crop
+//! starting at the image origin exactly the full-frame corners.
 //!
 //! # Frames and conventions
 //! - Camera optical frame: x right, y down, z forward. Pixels: OpenCV's convention (centre of
@@ -68,7 +91,9 @@ mod pnp;
 pub mod source;
 pub mod worker;
 
-pub use detector::{DetectCounts, TagDetector, TagObservation, APRILTAG_TO_OPENCV_OFFSET_PX};
+pub use detector::{
+    DetectCounts, PixelRect, TagDetector, TagObservation, APRILTAG_TO_OPENCV_OFFSET_PX,
+};
 pub use error::VisionError;
 pub use frame::Frame;
 pub use history::{PoseHistory, PoseLookupError, VehiclePose};

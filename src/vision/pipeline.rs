@@ -2,7 +2,7 @@
 //! measurement, with its status for the log. No clock: the frame carries its exposure time
 //! and the vehicle pose at that time comes from a [`PoseHistory`].
 
-use super::detector::{DetectCounts, TagDetector, TagObservation};
+use super::detector::{DetectCounts, PixelRect, TagDetector, TagObservation};
 use super::error::VisionError;
 use super::frame::Frame;
 use super::history::{PoseHistory, VehiclePose};
@@ -89,7 +89,7 @@ pub struct VisionStatus {
     pub range_m: f64,
     /// Platform tilt from level in NED, rad (NaN without a vehicle pose).
     pub tilt_rad: f64,
-    /// Time in libapriltag, µs (wall clock, for the log only).
+    /// Time in libapriltag (crop and full-frame searches), µs (wall clock, for the log only).
     pub detect_us: f64,
     /// Time in the PnP, covariance and transforms, µs (wall clock, for the log only).
     pub pnp_us: f64,
@@ -131,6 +131,25 @@ pub struct VisionPipeline {
     used: Vec<TagObservation>,
     tag_rms: Vec<f64>,
     last_best: CameraPose,
+    width_px: u32,
+    height_px: u32,
+    /// The last measurement's tags, for the next frames' crop (`vision.roi_*`).
+    track: Option<Track>,
+    /// Scratch: every bundle corner projected with the last measured pose.
+    predicted: Vec<[f64; 2]>,
+}
+
+/// Where the bundle was at the last measurement.
+#[derive(Debug, Clone, PartialEq)]
+struct Track {
+    frame_id: u64,
+    /// Per bundle tag (`vision.tag_ids` order): its detected corners if it was used, else its
+    /// corners projected with the measured pose (`None` without a projection), OpenCV px.
+    tags: Vec<Option<[[f64; 2]; 4]>>,
+    /// Bounding box of every corner of `tags`: `[u_min, v_min, u_max, v_max]`, OpenCV px.
+    box_px: [f64; 4],
+    /// Longest edge of a used tag, px.
+    tag_px: f64,
 }
 
 struct Candidate {
@@ -156,7 +175,169 @@ impl VisionPipeline {
                 t_cam_platform_m: Vector3::zeros(),
                 reproj_rms_px: f64::NAN,
             },
+            width_px: params.camera.width_px,
+            height_px: params.camera.height_px,
+            track: None,
+            predicted: Vec::with_capacity(4 * params.vision.tag_ids.len()),
         })
+    }
+
+    /// Forgets the last measurement: the next frame is searched in full (e.g. after a source
+    /// restart, or between unrelated frames).
+    pub fn reset_tracking(&mut self) {
+        self.track = None;
+    }
+
+    /// The crop to search first in frame `frame_id` (before alignment): the box of the last
+    /// measurement's tags and predicted bundle corners, grown on each side by
+    /// `max(roi_min_margin_px, roi_margin_factor x tag edge px)` times the frames elapsed.
+    /// `None` (full frame) with `roi_enable = false`, without a measurement in the last
+    /// `roi_max_age_frames` frames, or when the frame id went back (source restart).
+    pub fn roi_for(&self, frame_id: u64) -> Option<PixelRect> {
+        let v = &self.vision;
+        if !v.roi_enable {
+            return None;
+        }
+        let t = self.track.as_ref()?;
+        let age = frame_id
+            .checked_sub(t.frame_id)
+            .filter(|&a| a <= u64::from(v.roi_max_age_frames))?
+            .max(1);
+        let m = v.roi_min_margin_px.max(v.roi_margin_factor * t.tag_px) * age as f64;
+        let [u0, v0, u1, v1] = t.box_px;
+        PixelRect::covering(
+            u0 - m,
+            v0 - m,
+            u1 + m,
+            v1 + m,
+            self.width_px,
+            self.height_px,
+        )
+    }
+
+    /// Remembers where the bundle is after a measurement of frame `frame_id` with `pose`.
+    fn update_track(&mut self, frame_id: u64, pose: &CameraPose) {
+        let n = self.vision.tag_ids.len();
+        let mut tags: Vec<Option<[[f64; 2]; 4]>> = match self.track.take() {
+            Some(mut t) => {
+                t.tags.clear();
+                t.tags
+            }
+            None => Vec::with_capacity(n),
+        };
+        tags.resize(n, None);
+        // Tags not detected this time (out of view, too small) are where the pose puts them.
+        if matches!(self.pnp.project_bundle(pose, &mut self.predicted), Ok(true)) {
+            for (slot, c) in tags.iter_mut().zip(self.predicted.chunks_exact(4)) {
+                if c.iter().all(|p| p[0].is_finite() && p[1].is_finite()) {
+                    *slot = Some([c[0], c[1], c[2], c[3]]);
+                }
+            }
+        }
+        let mut tag_px: f64 = 0.0;
+        for t in &self.used {
+            for k in 0..4 {
+                let (p, q) = (t.corners_px[k], t.corners_px[(k + 1) % 4]);
+                tag_px = tag_px.max((p[0] - q[0]).hypot(p[1] - q[1]));
+            }
+            if let Some(slot) = tags.get_mut(t.bundle_index) {
+                *slot = Some(t.corners_px);
+            }
+        }
+        let mut b = [
+            f64::INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NEG_INFINITY,
+        ];
+        for p in tags.iter().flatten().flatten() {
+            b = [
+                b[0].min(p[0]),
+                b[1].min(p[1]),
+                b[2].max(p[0]),
+                b[3].max(p[1]),
+            ];
+        }
+        self.track = (b[0] <= b[2] && b[1] <= b[3]).then_some(Track {
+            frame_id,
+            tags,
+            box_px: b,
+            tag_px,
+        });
+    }
+
+    /// Whether a crop search that found `self.used` in `rect` can stand for the full frame: the
+    /// found tags moved (mean centroid shift from the track) so little that every other bundle
+    /// tag of the track, moved the same, is inside the crop (clear of its inner edges) or not
+    /// fully in the image. A tag there that was not found is not detectable in this frame;
+    /// one predicted outside the crop could have been missed.
+    fn crop_covers_track(&self, rect: &PixelRect) -> bool {
+        let Some(track) = &self.track else {
+            return true;
+        };
+        let centroid = |c: &[[f64; 2]; 4]| {
+            let s = c.iter().fold([0.0, 0.0], |a, p| [a[0] + p[0], a[1] + p[1]]);
+            [s[0] / 4.0, s[1] / 4.0]
+        };
+        let (mut sx, mut sy, mut n) = (0.0, 0.0, 0.0);
+        for o in &self.used {
+            if let Some(Some(p)) = track.tags.get(o.bundle_index) {
+                let (a, b) = (centroid(&o.corners_px), centroid(p));
+                (sx, sy, n) = (sx + a[0] - b[0], sy + a[1] - b[1], n + 1.0);
+            }
+        }
+        if n == 0.0 {
+            return false;
+        }
+        let (sx, sy) = (sx / n, sy / n);
+        let (w, h) = (f64::from(self.width_px), f64::from(self.height_px));
+        let m = self.vision.border_margin_px;
+        let e = self.detector.crop_edge_px();
+        // Crop and image in OpenCV coordinates (pixel i spans i - 0.5 .. i + 0.5).
+        let (x0, y0) = (f64::from(rect.x0) - 0.5, f64::from(rect.y0) - 0.5);
+        let (x1, y1) = (x0 + f64::from(rect.width), y0 + f64::from(rect.height));
+        let lim = [
+            if rect.x0 > 0 {
+                x0 + e
+            } else {
+                f64::NEG_INFINITY
+            },
+            if rect.y0 > 0 {
+                y0 + e
+            } else {
+                f64::NEG_INFINITY
+            },
+            if x1 < w - 0.5 { x1 - e } else { f64::INFINITY },
+            if y1 < h - 0.5 { y1 - e } else { f64::INFINITY },
+        ];
+        track.tags.iter().enumerate().all(|(j, p)| {
+            let Some(p) = p else {
+                return true;
+            };
+            if self.used.iter().any(|o| o.bundle_index == j) {
+                return true;
+            }
+            let moved = p.map(|[u, v]| [u + sx, v + sy]);
+            let in_image = moved.iter().all(|&[u, v]| {
+                u >= m - 0.5 && v >= m - 0.5 && u <= w - 0.5 - m && v <= h - 0.5 - m
+            });
+            let in_crop = moved
+                .iter()
+                .all(|&[u, v]| u >= lim[0] && v >= lim[1] && u <= lim[2] && v <= lim[3]);
+            in_crop || !in_image
+        })
+    }
+
+    /// Detects the bundle tags in `frame` (crop `roi` first) into `used`.
+    fn search(
+        &mut self,
+        frame: &Frame,
+        roi: Option<PixelRect>,
+    ) -> Result<DetectCounts, VisionError> {
+        let (tags, counts) = self.detector.detect_in(frame, roi)?;
+        self.used.clear();
+        self.used.extend_from_slice(tags);
+        Ok(counts)
     }
 
     /// The camera mount.
@@ -174,6 +355,8 @@ impl VisionPipeline {
 
     /// Processes one frame: tags, PnP, then P and the heading in local NED with the vehicle pose
     /// interpolated at the frame's exposure time. `now_s` (autopilot time) only dates the status.
+    /// After a measurement the next frames are searched in a crop first ([`Self::roi_for`]);
+    /// the full frame when the crop gives no bundle tag, in the same call.
     pub fn detect(&mut self, now_s: f64, frame: &Frame, poses: &PoseHistory) -> VisionOutput {
         let t0 = Instant::now();
         let mut status = VisionStatus {
@@ -198,12 +381,21 @@ impl VisionPipeline {
             fix: None,
             status,
         };
-        match self.detector.detect(frame) {
-            Ok((tags, counts)) => {
-                status.counts = counts;
-                self.used.clear();
-                self.used.extend_from_slice(tags);
+        let roi = self.roi_for(frame.frame_id);
+        let mut searched = self.search(frame, roi);
+        if let Ok(c) = searched {
+            if let Some(rect) = c.roi.filter(|_| !c.full_frame) {
+                if !self.crop_covers_track(&rect) {
+                    searched = self.search(frame, None).map(|full| DetectCounts {
+                        roi: Some(rect),
+                        roi_moved: true,
+                        ..full
+                    });
+                }
             }
+        }
+        match searched {
+            Ok(counts) => status.counts = counts,
             Err(e) => {
                 status.outcome = VisionOutcome::BadFrame;
                 status.error = Some(e.to_string());
@@ -243,6 +435,7 @@ impl VisionPipeline {
         match out {
             Ok(Some((m, fix))) => {
                 status.outcome = VisionOutcome::Measured;
+                self.update_track(frame.frame_id, &fix.camera_pose);
                 VisionOutput {
                     measurement: Some(m),
                     fix: Some(fix),

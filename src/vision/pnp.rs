@@ -87,6 +87,9 @@ pub struct BundlePnp {
     proj: Vector<Point2d>,
     jac: Mat,
     empty: Mat,
+    /// Every corner of the model, for [`BundlePnp::project_bundle`].
+    obj_all: Vector<Point3d>,
+    proj_all: Vector<Point2d>,
 }
 
 impl std::fmt::Debug for BundlePnp {
@@ -133,9 +136,16 @@ impl BundlePnp {
             .map_err(VisionError::opencv("Mat::from_slice_2d"))?;
         let zeros3 = || Mat::from_slice_2d(&[[0.0f64], [0.0], [0.0]]);
         let n = 4 * vision.tag_ids.len();
+        let model = BundleModel::new(vision);
+        let obj_all: Vector<Point3d> = model
+            .corners_platform_m
+            .iter()
+            .flatten()
+            .map(|o| Point3d::new(o.x, o.y, o.z))
+            .collect();
         Ok(Self {
             method: vision.pnp_method,
-            model: BundleModel::new(vision),
+            model,
             k,
             dist,
             obj: Vector::with_capacity(n),
@@ -148,6 +158,8 @@ impl BundlePnp {
             proj: Vector::with_capacity(n),
             jac: Mat::default(),
             empty: Mat::default(),
+            obj_all,
+            proj_all: Vector::with_capacity(n),
         })
     }
 
@@ -285,6 +297,38 @@ impl BundlePnp {
         } else {
             *pose
         })
+    }
+
+    /// Projects every corner of the bundle model (every tag, detected or not) with `pose` into
+    /// `out` (OpenCV pixel convention, tag by tag in `vision.tag_ids` order). Returns `false`,
+    /// with `out` empty, when a corner is not at least 1 cm in front of the camera.
+    pub fn project_bundle(
+        &mut self,
+        pose: &CameraPose,
+        out: &mut Vec<[f64; 2]>,
+    ) -> Result<bool, VisionError> {
+        out.clear();
+        let r = pose.r_cam_platform();
+        let in_front = self.model.corners_platform_m.iter().flatten().all(|o| {
+            let z = (r * o + pose.t_cam_platform_m).z;
+            z >= 0.01
+        });
+        if !in_front {
+            return Ok(false);
+        }
+        set3(&mut self.rvec, &pose.rvec)?;
+        set3(&mut self.tvec, &pose.t_cam_platform_m)?;
+        calib3d::project_points_def(
+            &self.obj_all,
+            &self.rvec,
+            &self.tvec,
+            &self.k,
+            &self.dist,
+            &mut self.proj_all,
+        )
+        .map_err(VisionError::opencv("projectPoints"))?;
+        out.extend(self.proj_all.iter().map(|p| [p.x, p.y]));
+        Ok(true)
     }
 
     fn project(&mut self, pose: &CameraPose, jacobian: bool) -> Result<(), VisionError> {
