@@ -8,7 +8,9 @@ use dynland::params::PnpMethod;
 use dynland::vision::bench::{self, render_shots, RenderedFrame, Shot};
 use dynland::vision::source::{encode_header, FrameSource, SitlSource, SourceError};
 use dynland::vision::worker::{VisionEvent, VisionWorker};
-use dynland::vision::{Frame, PoseHistory, VehiclePose, VisionOutcome, VisionPipeline};
+use dynland::vision::{
+    Frame, PixelRect, PoseHistory, TagDetector, VehiclePose, VisionOutcome, VisionPipeline,
+};
 use dynland::Params;
 use std::io::Write;
 use std::net::TcpListener;
@@ -619,4 +621,432 @@ fn file_source_reads_a_video_then_ends() {
         Err(SourceError::Ended { frames: 5, .. })
     ));
     let _ = std::fs::remove_file(&path);
+}
+
+// ---- Region-of-interest (crop) detection ----
+
+fn observations(tags: &[dynland::vision::TagObservation]) -> Vec<(u32, [[f64; 2]; 4])> {
+    let mut v: Vec<_> = tags.iter().map(|t| (t.id, t.corners_px)).collect();
+    v.sort_by_key(|(id, _)| *id);
+    v
+}
+
+fn max_corner_diff_px(a: &[(u32, [[f64; 2]; 4])], b: &[(u32, [[f64; 2]; 4])]) -> f64 {
+    assert_eq!(
+        a.iter().map(|t| t.0).collect::<Vec<_>>(),
+        b.iter().map(|t| t.0).collect::<Vec<_>>(),
+        "same tags"
+    );
+    a.iter()
+        .zip(b)
+        .flat_map(|((_, ca), (_, cb))| ca.iter().zip(cb))
+        .map(|(p, q)| (p[0] - q[0]).hypot(p[1] - q[1]))
+        .fold(0.0, f64::max)
+}
+
+/// The box of the tags' corners grown by `margin_px` on each side.
+fn rect_around(tags: &[(u32, [[f64; 2]; 4])], margin_px: f64) -> PixelRect {
+    let (mut u0, mut v0, mut u1, mut v1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+    for (_, c) in tags {
+        for p in c {
+            (u0, v0, u1, v1) = (u0.min(p[0]), v0.min(p[1]), u1.max(p[0]), v1.max(p[1]));
+        }
+    }
+    PixelRect::covering(
+        u0 - margin_px,
+        v0 - margin_px,
+        u1 + margin_px,
+        v1 + margin_px,
+        640,
+        480,
+    )
+    .unwrap()
+}
+
+/// `f` moved right by `dx` and down by `dy` px (grey 128 in the uncovered band).
+fn translated(f: &Frame, dx: usize, dy: usize) -> Frame {
+    let w = f.width_px as usize;
+    let mut g = f.clone();
+    for (y, row) in g.pixels.chunks_exact_mut(w).enumerate() {
+        for (x, p) in row.iter_mut().enumerate() {
+            *p = if x >= dx && y >= dy {
+                f.pixels[(y - dy) * w + x - dx]
+            } else {
+                128
+            };
+        }
+    }
+    g
+}
+
+fn shifted_by(tags: &[(u32, [[f64; 2]; 4])], dx: f64, dy: f64) -> Vec<(u32, [[f64; 2]; 4])> {
+    tags.iter()
+        .map(|(id, c)| (*id, c.map(|[u, v]| [u + dx, v + dy])))
+        .collect()
+}
+
+#[test]
+fn given_rendered_frames_when_searched_in_a_crop_then_corners_equal_the_full_frame_ones() {
+    // libapriltag 3.3 is not exactly translation invariant (its quad fit rounds absolute
+    // coordinates to 32-bit floats): the same frame moved by (48, 24) px gives corners up to
+    // ~0.15 px apart. So: (1) the same pixels at two crop origins give corners exactly the
+    // origin difference apart, and a crop at the image origin exactly the full-frame corners
+    // (the shift back and the crop itself add nothing); (2) a crop anywhere agrees with the
+    // full frame within that translation effect.
+    let params = params();
+    let frames = render_shots(&params, &bench::standard_shots(), 2.0, None).unwrap();
+    let mut det = TagDetector::new(&params.camera, &params.vision).unwrap();
+    let (dx, dy) = (48u32, 24u32);
+    let (mut exact, mut anywhere, mut translation): (f64, f64, f64) = (0.0, 0.0, 0.0);
+    let mut compared = 0;
+    for f in &frames {
+        let (tags, full_counts) = det.detect(&f.frame).unwrap();
+        let full = observations(tags);
+        if full.is_empty() {
+            continue;
+        }
+        // (2) A crop 40 px around the tags.
+        let rect = rect_around(&full, 40.0);
+        let (tags, counts) = det.detect_in(&f.frame, Some(rect)).unwrap();
+        let crop = observations(tags);
+        let searched = counts
+            .roi
+            .expect("a crop smaller than the image is searched");
+        assert!(
+            searched.x0 % 24 == 0 && searched.y0 % 24 == 0,
+            "{}: crop {searched:?} on the tile grid",
+            f.label
+        );
+        assert!(
+            !counts.full_frame && !counts.roi_cut,
+            "{}: the crop found the bundle, no full-frame search ({counts:?})",
+            f.label
+        );
+        assert_eq!(
+            counts.fallback, full_counts.fallback,
+            "{}: same decimation",
+            f.label
+        );
+        let d_any = max_corner_diff_px(&crop, &full);
+        // The full frame itself, moved: libapriltag's own position dependence.
+        let g = translated(&f.frame, dx as usize, dy as usize);
+        let full_g = observations(det.detect(&g).unwrap().0);
+        let d_tr = max_corner_diff_px(&shifted_by(&full, f64::from(dx), f64::from(dy)), &full_g);
+        // (1) The same crop pixels at the origin moved by (dx, dy), when inside the image.
+        let mut d_exact = None;
+        if searched.x0 + searched.width + dx <= 640 && searched.y0 + searched.height + dy <= 480 {
+            let moved = PixelRect {
+                x0: searched.x0 + dx,
+                y0: searched.y0 + dy,
+                ..searched
+            };
+            let (tags, counts_g) = det.detect_in(&g, Some(moved)).unwrap();
+            assert_eq!(counts_g.roi, Some(moved), "{}", f.label);
+            assert!(!counts_g.full_frame, "{}", f.label);
+            let crop_g = observations(tags);
+            d_exact = Some(max_corner_diff_px(
+                &shifted_by(&crop, f64::from(dx), f64::from(dy)),
+                &crop_g,
+            ));
+        }
+        // (1) A crop from the image origin to 40 px past the tags.
+        let to_origin = PixelRect {
+            x0: 0,
+            y0: 0,
+            width: rect.x0 + rect.width,
+            height: rect.y0 + rect.height,
+        };
+        let (tags, counts_o) = det.detect_in(&f.frame, Some(to_origin)).unwrap();
+        assert!(!counts_o.full_frame, "{}", f.label);
+        let d_origin = max_corner_diff_px(&observations(tags), &full);
+        eprintln!(
+            "{}: crop {}x{} at ({}, {}), {} tags; corner difference to the full frame \
+             {d_any:.1e} px (full frame moved: {d_tr:.1e} px), same pixels at another origin \
+             {:.1e} px, crop at the origin {d_origin:.1e} px",
+            f.label,
+            searched.width,
+            searched.height,
+            searched.x0,
+            searched.y0,
+            crop.len(),
+            d_exact.unwrap_or(f64::NAN),
+        );
+        exact = exact.max(d_exact.unwrap_or(0.0)).max(d_origin);
+        anywhere = anywhere.max(d_any);
+        translation = translation.max(d_tr);
+        compared += 1;
+    }
+    assert_eq!(compared, frames.len(), "every frame of the set has tags");
+    assert!(
+        exact <= 1e-6,
+        "crop corners shifted back differ by {exact} px"
+    );
+    assert!(
+        anywhere <= 0.25 && anywhere <= 2.0 * translation.max(0.05),
+        "crop and full-frame corners differ by {anywhere} px (full frame moved: {translation} px)"
+    );
+}
+
+#[test]
+fn given_a_crop_without_the_tags_or_cutting_one_when_detected_then_the_full_frame_finds_them_in_the_same_call(
+) {
+    let params = params();
+    let frames = render_shots(&params, &shots(&[("b", Shot::behind(1.5))]), 2.0, None).unwrap();
+    let f = &frames[0];
+    let mut det = TagDetector::new(&params.camera, &params.vision).unwrap();
+    let full = observations(det.detect(&f.frame).unwrap().0);
+    assert_eq!(full.len(), 2);
+
+    // A crop in the top-left corner, away from the tags.
+    let away = PixelRect {
+        x0: 0,
+        y0: 0,
+        width: 96,
+        height: 96,
+    };
+    let (tags, counts) = det.detect_in(&f.frame, Some(away)).unwrap();
+    assert_eq!(observations(tags), full);
+    assert!(counts.roi.is_some() && counts.full_frame, "{counts:?}");
+
+    // A crop through the middle of the big tag: the tag is cut, the full frame is searched.
+    let big = full.iter().find(|t| t.0 == 0).unwrap().1;
+    let (u_mid, v_mid) = (
+        big.iter().map(|p| p[0]).sum::<f64>() / 4.0,
+        big.iter().map(|p| p[1]).sum::<f64>() / 4.0,
+    );
+    let through =
+        PixelRect::covering(u_mid, v_mid - 200.0, u_mid + 200.0, v_mid + 200.0, 640, 480).unwrap();
+    let (tags, counts) = det.detect_in(&f.frame, Some(through)).unwrap();
+    assert_eq!(observations(tags), full);
+    assert!(counts.full_frame, "{counts:?}");
+
+    // Through the pipeline: a measured frame, then the next one with the vehicle turned away
+    // by 12 degrees: the tags are outside the predicted crop and found in the same call.
+    let seq = render_shots(
+        &params,
+        &shots(&[
+            ("before", Shot::behind(1.5)),
+            (
+                "turned",
+                Shot {
+                    yaw_offset_rad: 12f64.to_radians(),
+                    ..Shot::behind(1.5)
+                },
+            ),
+        ]),
+        2.0,
+        None,
+    )
+    .unwrap();
+    let mut p = VisionPipeline::new(&params).unwrap();
+    let out = run(&mut p, &params, &seq[0]);
+    assert_eq!(out.status.outcome, VisionOutcome::Measured);
+    assert!(out.status.counts.full_frame && out.status.counts.roi.is_none());
+    let predicted = p
+        .roi_for(seq[1].frame.frame_id)
+        .expect("a crop after a measurement");
+    let out = run(&mut p, &params, &seq[1]);
+    eprintln!("crop {predicted:?}, counts {:?}", out.status.counts);
+    assert_eq!(out.status.outcome, VisionOutcome::Measured);
+    let in_full: Vec<u32> = observations(det.detect(&seq[1].frame).unwrap().0)
+        .iter()
+        .map(|t| t.0)
+        .collect();
+    assert!(!in_full.is_empty());
+    assert_eq!(out.status.tag_ids, in_full, "the full-frame search's tags");
+    assert!(
+        out.status.counts.roi.is_some() && out.status.counts.full_frame,
+        "{:?}",
+        out.status.counts
+    );
+
+    // A jump sideways and tilted: the crop still holds the small tag but the big one moved out
+    // of it; the small tag's shift from its predicted place puts the big one outside the crop,
+    // so the full frame is searched and the big tag is used.
+    let seq = render_shots(
+        &params,
+        &shots(&[
+            ("before", Shot::behind(1.5)),
+            (
+                "jump",
+                Shot {
+                    lateral_m: 0.4,
+                    roll_rad: 4f64.to_radians(),
+                    pitch_rad: -3f64.to_radians(),
+                    yaw_offset_rad: 6f64.to_radians(),
+                    ..Shot::behind(1.5)
+                },
+            ),
+        ]),
+        2.0,
+        None,
+    )
+    .unwrap();
+    let mut p = VisionPipeline::new(&params).unwrap();
+    assert_eq!(
+        run(&mut p, &params, &seq[0]).status.outcome,
+        VisionOutcome::Measured
+    );
+    let predicted = p.roi_for(1).unwrap();
+    let (in_crop, _) = det.detect_in(&seq[1].frame, Some(predicted)).unwrap();
+    let in_crop: Vec<u32> = in_crop.iter().map(|t| t.id).collect();
+    let out = run(&mut p, &params, &seq[1]);
+    eprintln!(
+        "crop {predicted:?} alone finds {in_crop:?}; counts {:?}",
+        out.status.counts
+    );
+    assert_eq!(in_crop, vec![1], "the crop alone finds the small tag only");
+    assert!(out.status.counts.roi_moved && out.status.counts.full_frame);
+    let in_full: Vec<u32> = observations(det.detect(&seq[1].frame).unwrap().0)
+        .iter()
+        .map(|t| t.0)
+        .collect();
+    assert!(in_full.contains(&0));
+    assert!(
+        out.status.tag_ids.contains(&0),
+        "the big tag, missed by the crop, is used: {:?}",
+        out.status.tag_ids
+    );
+}
+
+#[test]
+fn given_empty_outside_or_whole_image_rois_when_detected_then_full_frame_without_panic() {
+    let params = params();
+    let frames = render_shots(&params, &shots(&[("b", Shot::behind(2.0))]), 2.0, None).unwrap();
+    let f = &frames[0];
+    let mut det = TagDetector::new(&params.camera, &params.vision).unwrap();
+    let full = observations(det.detect(&f.frame).unwrap().0);
+    assert!(!full.is_empty());
+    let rect = |x0, y0, width, height| PixelRect {
+        x0,
+        y0,
+        width,
+        height,
+    };
+    for r in [
+        rect(100, 100, 0, 50),
+        rect(100, 100, 50, 0),
+        rect(640, 0, 10, 10),
+        rect(0, 480, 10, 10),
+        rect(u32::MAX, u32::MAX, u32::MAX, u32::MAX),
+        rect(0, 0, u32::MAX, u32::MAX),
+        rect(0, 0, 640, 480),
+    ] {
+        let (tags, counts) = det.detect_in(&f.frame, Some(r)).unwrap();
+        assert_eq!(observations(tags), full, "{r:?}");
+        assert!(
+            counts.full_frame && counts.roi.is_none(),
+            "{r:?}: {counts:?}"
+        );
+    }
+    // A 1 px crop at the far corner: searched (rounded up to a small crop), then the full frame.
+    let (tags, counts) = det.detect_in(&f.frame, Some(rect(639, 479, 1, 1))).unwrap();
+    assert_eq!(observations(tags), full);
+    assert!(counts.full_frame && counts.roi.is_some(), "{counts:?}");
+    // Boxes that cover nothing, or are not finite, give no crop.
+    assert_eq!(PixelRect::covering(10.0, 10.0, 5.0, 20.0, 640, 480), None);
+    assert_eq!(PixelRect::covering(-50.0, 0.0, -1.0, 20.0, 640, 480), None);
+    assert_eq!(PixelRect::covering(700.0, 0.0, 800.0, 20.0, 640, 480), None);
+    assert_eq!(
+        PixelRect::covering(f64::NAN, 0.0, 10.0, 20.0, 640, 480),
+        None
+    );
+    assert_eq!(
+        PixelRect::covering(0.0, 0.0, f64::INFINITY, 20.0, 640, 480),
+        None
+    );
+    assert_eq!(
+        PixelRect::covering(-10.0, -10.0, 1e9, 1e9, 640, 480),
+        Some(rect(0, 0, 640, 480))
+    );
+    // A wrong-size frame is still an error, crop or not.
+    let small = Frame::new(320, 240);
+    assert!(det.detect_in(&small, Some(rect(0, 0, 64, 64))).is_err());
+}
+
+#[test]
+fn given_a_measurement_when_frames_follow_then_crops_only_while_recent_and_enabled() {
+    let params = params();
+    let frames = render_shots(&params, &shots(&[("b", Shot::behind(1.5))]), 2.0, None).unwrap();
+    let mut f = frames[0].clone();
+    f.frame.frame_id = 10;
+    let mut p = VisionPipeline::new(&params).unwrap();
+    assert_eq!(p.roi_for(10), None, "no measurement yet");
+    assert_eq!(
+        run(&mut p, &params, &f).status.outcome,
+        VisionOutcome::Measured
+    );
+    let age = params.vision.roi_max_age_frames as u64;
+    let near = p.roi_for(11).expect("crop on the next frame");
+    let old = p.roi_for(10 + age).expect("crop up to the max age");
+    assert!(old.area() > near.area(), "the margin grows with the age");
+    assert_eq!(p.roi_for(11 + age), None, "too old: full frame");
+    assert_eq!(p.roi_for(9), None, "frame id went back: full frame");
+    f.frame.frame_id = 11;
+    let out = run(&mut p, &params, &f);
+    assert!(out.status.counts.roi.is_some() && !out.status.counts.full_frame);
+    assert_eq!(out.status.tag_ids.len(), 2);
+    p.reset_tracking();
+    assert_eq!(p.roi_for(12), None);
+
+    let mut off = params.clone();
+    off.vision.roi_enable = false;
+    let mut p = VisionPipeline::new(&off).unwrap();
+    for id in 0..3 {
+        f.frame.frame_id = id;
+        let out = run(&mut p, &off, &f);
+        assert_eq!(out.status.outcome, VisionOutcome::Measured);
+        assert!(out.status.counts.roi.is_none() && out.status.counts.full_frame);
+    }
+}
+
+#[test]
+fn given_a_flight_like_approach_when_processed_with_crops_then_every_frame_measured_in_full_is_measured(
+) {
+    let params = params();
+    let (frames, history) = bench::approach_set(&params).unwrap();
+    let c = bench::compare_roi_on_sequence(&params, &frames, &history).unwrap();
+    let n_roi = c.measured_roi.iter().filter(|&&m| m).count();
+    let n_full = c.measured_full.iter().filter(|&&m| m).count();
+    eprintln!(
+        "{} frames: measured {n_roi} with crops, {n_full} in full; crop alone on {}, \
+         full-frame fallback on {}, other tags used on {}; max position error {:.1} mm with \
+         crops, {:.1} mm in full",
+        frames.len(),
+        c.crop_only_frames,
+        c.fallback_frames,
+        c.tag_sets_differ,
+        c.max_pos_err_roi_m * 1e3,
+        c.max_pos_err_full_m * 1e3
+    );
+    for (k, (roi, full)) in c.measured_roi.iter().zip(&c.measured_full).enumerate() {
+        assert!(
+            *roi || !*full,
+            "frame {k}: measured in full, lost with crops"
+        );
+    }
+    assert!(n_roi >= n_full && n_full >= frames.len() * 9 / 10);
+    assert!(
+        c.crop_only_frames >= frames.len() * 9 / 10,
+        "the crop alone serves most frames"
+    );
+    assert!(c.max_pos_err_roi_m <= c.max_pos_err_full_m + 0.005);
+}
+
+#[test]
+fn given_the_bench_search_views_then_no_bundle_tag_is_seen_and_both_decimations_are_searched() {
+    let params = params();
+    let frames = render_shots(&params, &bench::no_bundle_shots(), 2.0, None).unwrap();
+    let mut p = VisionPipeline::new(&params).unwrap();
+    for f in &frames {
+        assert!(f.ids_in_view.is_empty(), "{}: {:?}", f.label, f.ids_in_view);
+        let out = run(&mut p, &params, f);
+        assert_eq!(out.status.outcome, VisionOutcome::NoBundle, "{}", f.label);
+        let c = out.status.counts;
+        assert!(
+            c.full_frame && c.fallback && c.roi.is_none(),
+            "{}: {c:?}",
+            f.label
+        );
+    }
 }

@@ -1,5 +1,6 @@
 """Times pupil-apriltags (an independent binding of the AprilTag C library) on the same frames
-as `dynland bench vision`, and prints one JSON object side by side with ours.
+as `dynland bench vision`'s standard set of independent views (its `full_frame_*` figures: each
+view searched in full), and prints one JSON object side by side with ours.
 
 Usage: python tests/interop/bench_pupil.py [--frames DIR] [--repeats N] [--decimation D]
 Without --frames the standard set is rendered with `target/release/dynland vision render-set`.
