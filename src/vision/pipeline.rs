@@ -345,7 +345,8 @@ impl VisionPipeline {
         &self.extrinsic
     }
 
-    /// Detects the bundle tags only (no pose); the slice is valid until the next call.
+    /// Detects the bundle tags only (no pose), in the full frame (no crop, the track is left as
+    /// it is); the slice is valid until the next call.
     pub fn detect_tags(
         &mut self,
         frame: &Frame,
