@@ -313,110 +313,71 @@ fn finish_fly_like(app: &mut Child) -> (ExitStatus, Value) {
     (st, v)
 }
 
-/// Landing-time limit, s from the first detection. The paper reports 3.2 s (static); we measure
-/// 4-6 s in real-time SITL on the 2-core machine (app view 4.0 s, simulator truth 5.8 s from the
-/// first tag in view, seed 0). 12 s is twice that, so a loaded machine does not fail the test,
-/// and still far below a Search that loops (a lost bundle costs at least 0.8 s + a new approach).
-const STATIC_LANDING_LIMIT_S: f64 = 12.0;
+/// Landing-time limit, s from the first detection. Measured in the in-process campaign
+/// (`dynland campaign --scenario params/scenarios/S.toml --seeds 0..100 --json`): static median
+/// 4.0 s, p95 4.3 s (paper 3.2 s); moving median 2.3 s, p95 3.9 s (paper 6.8 s); in real-time
+/// SITL on the 2-core machine seeds 0-2 took 3.8-4.0 s (static) and 2.0-3.0 s (moving). 8 s is
+/// about twice the p95, so a loaded machine does not fail the test, and below a Search that
+/// loops (a lost bundle costs at least 0.8 s plus a new approach).
+const LANDING_LIMIT_S: f64 = 8.0;
 
-/// The static scenario lands in 13 of 20 seeds in the in-process campaign (`dynland campaign
-/// --scenario params/scenarios/static.toml --seeds 0..20 --json`), and real-time runs are not
-/// reproducible, so the test asserts what always holds — the mission reaches Landing (the bundle
-/// is detected from the paper's start), the run ends safely with a complete log — and, whenever
-/// the simulator reports a landing, that the app agrees, in time and on the deck.
-#[test]
-fn given_static_scenario_when_demo_flies_then_approaches_and_lands_or_ends_safely() {
+/// Flies `scenario` (seed 0) with the real binaries and asserts the landing: the app and the
+/// simulator agree it landed, within [`LANDING_LIMIT_S`] of the first detection (app view and
+/// simulator truth), on the deck, with a clean link and a complete log. Campaign success on
+/// seeds 0..100: moving 100 %, static 98 %.
+fn assert_lands(scenario: &str) {
     let _g = one_at_a_time();
-    let dir = tmp_dir("static");
-    let (st, o) = demo("static", 0, &dir);
-    assert_clean_exit(st, "dynland demo --scenario static");
+    let dir = tmp_dir(scenario);
+    let (st, o) = demo(scenario, 0, &dir);
+    assert_clean_exit(st, &format!("dynland demo --scenario {scenario}"));
     let sim = &o["sim"];
     let transitions = o["app"]["transitions"].to_string();
     assert!(
-        transitions.contains("search -> landing"),
+        transitions.contains("-> landing: tag bundle detected"),
         "the bundle was never detected: {transitions}"
-    );
-    let kind = end_kind(&o["app"]);
-    assert!(
-        kind == "landed" || kind == "handed_back",
-        "app end {kind}: {o}"
     );
     assert_eq!(o["app"]["link"]["garbage_datagrams"], 0);
     assert_eq!(o["app"]["link"]["foreign"], 0);
     assert_log_complete(Path::new(o["log"].as_str().expect("log")));
-    let outcome = sim["outcome"].as_str().unwrap_or("?").to_string();
-    assert!(
-        ["landed", "crashed", "timeout"].contains(&outcome.as_str()),
-        "simulator outcome: {o}"
+    assert_eq!(
+        sim["outcome"], "landed",
+        "{scenario}: simulator {} ({}): {o}",
+        sim["outcome"], sim["crash_reason"]
     );
-    if outcome != "landed" {
-        eprintln!(
-            "static: simulator {outcome} ({}), app {kind}",
-            sim["crash_reason"]
-        );
-        return;
-    }
     assert_eq!(st.code(), Some(0), "demo exit: {st:?}");
     assert_eq!(o["landed"], true);
-    assert_eq!(kind, "landed");
+    assert_eq!(end_kind(&o["app"]), "landed");
     let app_t = o["landing_time_s"].as_f64().expect("landing_time_s");
     assert!(
-        app_t > 0.0 && app_t < STATIC_LANDING_LIMIT_S,
-        "landing took {app_t:.2} s after the first detection (limit {STATIC_LANDING_LIMIT_S} s)"
+        app_t > 0.0 && app_t < LANDING_LIMIT_S,
+        "{scenario}: landing took {app_t:.2} s after the first detection (limit {LANDING_LIMIT_S} s)"
     );
     // Truth: from the first time the whole tag was in the image to touchdown.
     let truth_t = sim["since_first_tag_s"]
         .as_f64()
         .expect("since_first_tag_s");
     assert!(
-        truth_t < STATIC_LANDING_LIMIT_S,
-        "simulator: {truth_t:.2} s from the first tag in view (limit {STATIC_LANDING_LIMIT_S} s)"
+        truth_t < LANDING_LIMIT_S + 2.0,
+        "{scenario}: simulator {truth_t:.2} s from the first tag in view (limit {} s: the \
+         first frames with the whole tag can be too small to decode)",
+        LANDING_LIMIT_S + 2.0
     );
-    // Landed implies on the 0.6 x 0.6 m deck; the touchdown point is its centre line.
+    // Landed implies on the 0.6 x 0.6 m deck; the touchdown point is on its centre line.
     let err = o["touchdown_error_m"].as_f64().expect("touchdown_error_m");
     assert!(err < 0.3, "touchdown {err:.3} m from the deck centre");
     eprintln!(
-        "static: landed, {app_t:.2} s after first detection (truth {truth_t:.2} s), error {err:.3} m"
+        "{scenario}: landed, {app_t:.2} s after first detection (truth {truth_t:.2} s), error {err:.3} m"
     );
 }
 
-/// The moving scenario does not land reliably today (0 of 5 real-time runs, seeds 0-4: the quad
-/// hits the vertical plate or tips over at touchdown), so this asserts what holds in every run:
-/// no panic, the app ends Landed or HandedBack (never stuck, never a setup error), the simulator
-/// reaches an outcome, the log is complete; and when the simulator says landed, the app says so
-/// too, within 20 s of the first detection (paper: 6.8 s; a generous bound until it lands).
 #[test]
-fn given_moving_scenario_when_demo_flies_then_ends_safely() {
-    let _g = one_at_a_time();
-    let dir = tmp_dir("moving");
-    let (st, o) = demo("moving", 0, &dir);
-    assert_clean_exit(st, "dynland demo --scenario moving");
-    let kind = end_kind(&o["app"]);
-    assert!(
-        kind == "landed" || kind == "handed_back",
-        "app end {kind}: {o}"
-    );
-    let outcome = o["sim"]["outcome"].as_str().unwrap_or("?").to_string();
-    assert!(
-        ["landed", "crashed", "timeout"].contains(&outcome.as_str()),
-        "simulator outcome: {o}"
-    );
-    if outcome == "landed" {
-        assert_eq!(
-            kind, "landed",
-            "the simulator landed but the app says {kind}"
-        );
-        let t = o["landing_time_s"].as_f64().expect("landing_time_s");
-        assert!(
-            t < 20.0,
-            "moving landing took {t:.2} s after the first detection"
-        );
-    }
-    assert_log_complete(Path::new(o["log"].as_str().expect("log")));
-    eprintln!(
-        "moving: simulator {outcome}, app {kind}, landing time {:?}",
-        o["landing_time_s"]
-    );
+fn given_static_scenario_when_demo_flies_then_it_lands_within_the_limit() {
+    assert_lands("static");
+}
+
+#[test]
+fn given_moving_scenario_when_demo_flies_then_it_lands_within_the_limit() {
+    assert_lands("moving");
 }
 
 #[test]
@@ -600,7 +561,7 @@ fn given_garbage_and_spoofed_datagrams_when_flying_then_counted_and_flight_lands
         counted_foreign <= spoofed && counted_foreign * 10 >= spoofed * 9,
         "foreign messages (spoofed HEARTBEATs): sent {spoofed}, counted {counted_foreign}"
     );
-    // Unaffected: the flight ends as without the noise (the static scenario lands in 13 of 20
+    // Unaffected: the flight ends as without the noise (the static scenario lands in 98 of 100
     // campaign seeds, so a crash is possible; the app must then still end safely).
     let kind = end_kind(&report);
     assert!(
@@ -612,7 +573,7 @@ fn given_garbage_and_spoofed_datagrams_when_flying_then_counted_and_flight_lands
         assert_eq!(kind, "landed", "report: {report}");
         assert_eq!(st.code(), Some(0));
         let t = report["landing_time_s"].as_f64().expect("landing_time_s");
-        assert!(t < STATIC_LANDING_LIMIT_S, "landing took {t:.2} s");
+        assert!(t < LANDING_LIMIT_S, "landing took {t:.2} s");
     }
 }
 

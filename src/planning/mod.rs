@@ -491,6 +491,13 @@ impl Planner {
                 steps += 1;
             }
         }
+        if r.is_err() && n_mt + MIN_TIME_EXTRA_STEPS > p.max_steps {
+            // The search reached the longest horizon without a feasible one.
+            r = Err(PlanFailure::NoFeasibleHorizon {
+                lower_bound_steps: n_mt.min(p.max_steps + 1),
+                max_steps: p.max_steps,
+            });
+        }
         let mut result = r.map(|mut info| {
             if as_min_time {
                 info.objective = Objective::MinTime;

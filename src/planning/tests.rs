@@ -348,42 +348,41 @@ fn platform() -> PlatformState {
 }
 
 #[test]
-fn given_a_turning_platform_when_rendezvous_predicted_then_fixed_point_converges() {
-    let mut p = params();
-    let p_uav = Vector3::new(-1.5, 2.7, -0.9);
-    let deck = 0.4;
-    let mut residuals: Vec<f64> = Vec::new();
-    for iters in [1, 2, 4, 8, 20] {
-        p.rendezvous_iterations = iters;
-        let pred = rendezvous_target(&p, &platform(), deck, &p_uav, 0.0);
-        residuals.push(pred.residual_s);
-        if iters == 20 {
-            // Meeting-time residual: T = |p_t(T) - p_uav| / c.
-            let t = pred.lead_time_s;
-            let pf = platform().predict(t);
-            let expect = Vector3::new(
-                pf.p_ne_m.x - p.search_offset_behind_m * pf.heading_rad.cos(),
-                pf.p_ne_m.y - p.search_offset_behind_m * pf.heading_rad.sin(),
-                -(deck + p.search_height_above_deck_m),
-            );
-            assert!((pred.state.p_ned_m - expect).norm() < 1e-12);
-            let resid = ((expect - p_uav).norm() / p.search_cruise_speed_mps - t).abs();
-            assert!(resid < 1e-5, "meeting-time residual {resid} s");
-            assert!(
-                (pred.state.v_ned_mps
-                    - Vector3::new(pf.heading_rad.cos(), pf.heading_rad.sin(), 0.0))
-                .norm()
-                    < 1e-12
-            );
-        }
-    }
-    println!("rendezvous residuals for 1, 2, 4, 8, 20 iterations: {residuals:?}");
-    for w in residuals.windows(2) {
-        assert!(
-            w[1] <= w[0] + 1e-15,
-            "residual does not shrink: {residuals:?}"
-        );
-    }
+fn given_a_turning_platform_when_search_planned_then_plan_ends_on_the_point_predicted_for_its_end()
+{
+    // Given the paper's moving start (platform 1 m/s turning at -4 deg/s)
+    let p = params();
+    let mut planner = Planner::new(&p).expect("planner");
+    let uav = KinematicState::at_rest(Vector3::new(-1.5, 2.7, -0.9));
+    // When Search is planned
+    let out = planner.update(0.0, &input(PlanMode::Search, uav));
+    assert!(out.replanned, "{:?}", out.status);
+    let traj = out.trajectory.expect("plan");
+    let lead = out.status.lead_time_s;
+    // Then the lead is the latency plus the plan's own duration,
+    assert!(
+        (lead - p.latency_s - traj.duration_s()).abs() < 1e-9,
+        "lead {lead}"
+    );
+    // the target is the rendezvous point predicted for that lead (behind P, Search height,
+    // platform velocity),
+    let xf = search_target(&p, &platform(), 0.4, lead);
+    assert!((xf.p_ned_m - out.target.p_ned_m).norm() < 1e-12);
+    let pf = platform().predict(lead);
+    let rel = Vector2::new(xf.p_ned_m.x, xf.p_ned_m.y) - pf.p_ne_m;
+    assert!((rel.dot(&pf.heading_unit()) + p.search_offset_behind_m).abs() < 1e-12);
+    assert!((xf.p_ned_m.z + 0.4 + p.search_height_above_deck_m).abs() < 1e-12);
+    // and the plan ends on it.
+    let end = traj.final_state().expect("end");
+    assert!((end.p_ned_m - xf.p_ned_m).amax() <= TERMINAL_ABS_TOL);
+    assert!((end.v_ned_mps - xf.v_ned_mps).amax() <= TERMINAL_ABS_TOL);
+    // The mean approach speed relative to the platform is capped by search_cruise_speed_mps.
+    let d_rel = (search_target(&p, &platform(), 0.4, p.latency_s).p_ned_m - uav.p_ned_m).norm();
+    assert!(
+        traj.duration_s() + 1e-9 >= d_rel / p.search_cruise_speed_mps,
+        "{} s for {d_rel} m",
+        traj.duration_s()
+    );
 }
 
 #[test]
@@ -398,7 +397,7 @@ fn given_a_platform_when_landing_target_built_then_behind_p_at_deck_with_platfor
     // Behind P by the offset, on the heading line.
     assert!((rel.dot(&h) + p.landing_offset_behind_m).abs() < 1e-12);
     assert!((rel.x * h.y - rel.y * h.x).abs() < 1e-12);
-    assert!((x.p_ned_m.z + deck).abs() < 1e-12);
+    assert!((x.p_ned_m.z + deck + p.landing_height_above_deck_m).abs() < 1e-12);
     let v = pf.v_ne_mps();
     assert!((x.v_ned_mps.x - v.x).abs() < 1e-12 && (x.v_ned_mps.y - v.y).abs() < 1e-12);
     assert!((x.v_ned_mps.z - p.landing_descent_speed_mps).abs() < 1e-12);
