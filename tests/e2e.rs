@@ -397,7 +397,8 @@ fn given_sitl_killed_mid_flight_then_app_hands_back_and_finishes_the_log() {
         &dir.join("fly.stderr"),
     );
     sim.wait_event("\"armed\"", Duration::from_secs(20));
-    std::thread::sleep(Duration::from_secs(5));
+    // Mid-flight: the static flight lands about 5-6 s after arming now.
+    std::thread::sleep(Duration::from_secs(3));
     drop(sim); // SIGKILL: the link and the camera vanish mid-flight.
     let t_kill = Instant::now();
     let (st, report) = finish_fly(app, Duration::from_secs(20));

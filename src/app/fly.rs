@@ -464,6 +464,14 @@ impl Shell {
                 if !self.armed && self.last_heartbeat_local_s.is_some_and(|t| t > cut_local_s) {
                     self.end = Some(FlyEnd::Landed);
                     self.phase = Phase::Done;
+                } else if hb_lost {
+                    // Nobody left to confirm the disarm: say so and stop (idle was commanded).
+                    let reason = "autopilot heartbeat lost after End (idle thrust commanded, \
+                                  disarm not confirmed)"
+                        .to_string();
+                    self.event("failsafe", reason.clone());
+                    self.end = Some(FlyEnd::HandedBack { reason });
+                    self.phase = Phase::Done;
                 }
             }
             Phase::HandingBack {

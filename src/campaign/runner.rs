@@ -643,6 +643,12 @@ impl App {
                 }
                 if !self.armed && self.last_heartbeat_s.is_some_and(|t| t > cut_s) {
                     self.finish("landed", None);
+                } else if hb_lost {
+                    // As fly.rs: nobody left to confirm the disarm.
+                    self.finish(
+                        "handed_back",
+                        Some("autopilot heartbeat lost after End".into()),
+                    );
                 }
             }
             Phase::HandingBack { attempts, last_s } => {
