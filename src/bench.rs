@@ -178,8 +178,8 @@ fn planner_scenario(params: &Params) -> Result<(Vec<f64>, Vec<f64>, usize), Stri
             failures += 1;
         }
         match mode {
-            PlanMode::Search => search.push(us),
-            PlanMode::Landing => landing.push(us),
+            PlanMode::Search | PlanMode::Hover => search.push(us),
+            PlanMode::Landing | PlanMode::Descend => landing.push(us),
         }
         let Some(traj) = out.trajectory else { break };
         if mode == PlanMode::Landing && traj.t_end_s() - now < 3.0 * dt {

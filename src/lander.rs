@@ -21,7 +21,7 @@ use crate::estimation::{
 use crate::fsm::{
     FlightState, Fsm, FsmError, FsmInput, PlatformSnapshot, Transition, VehicleSnapshot,
 };
-use crate::params::{ControllerVariant, Params};
+use crate::params::{ControllerVariant, LandingStrategy, Params};
 use crate::planning::{KinematicState, PlanError, PlanInput, PlanMode, Planner, PlannerStatus};
 use nalgebra::{UnitQuaternion, Vector3};
 
@@ -134,6 +134,10 @@ pub struct Lander {
     plan_mode: Option<PlanMode>,
     outcomes: Vec<(PlatformMeasurement, UpdateOutcome)>,
     first_detection_s: Option<f64>,
+    /// Hover-then-descend: since when the station is held.
+    hover_since_s: Option<f64>,
+    /// Hover-then-descend: the station was held long enough; descending.
+    descending: bool,
 }
 
 impl Lander {
@@ -159,6 +163,8 @@ impl Lander {
             plan_mode: None,
             outcomes: Vec::with_capacity(OUTCOMES_CAPACITY),
             first_detection_s: None,
+            hover_since_s: None,
+            descending: false,
         })
     }
 
@@ -176,6 +182,8 @@ impl Lander {
         self.plan_mode = None;
         self.outcomes.clear();
         self.first_detection_s = None;
+        self.hover_since_s = None;
+        self.descending = false;
     }
 
     /// The EKF (for status and logs).
@@ -330,10 +338,14 @@ impl Lander {
             }
             FlightState::StandBy => Some(self.standby_reference(now_s)),
             FlightState::Search | FlightState::Landing => {
-                let mode = if fsm_out.state == FlightState::Search {
-                    PlanMode::Search
-                } else {
-                    PlanMode::Landing
+                let mode = match (fsm_out.state, platform.as_ref()) {
+                    (FlightState::Landing, Some(pf)) => self.landing_mode(now_s, &v, pf),
+                    (FlightState::Landing, None) => PlanMode::Landing,
+                    _ => {
+                        self.hover_since_s = None;
+                        self.descending = false;
+                        PlanMode::Search
+                    }
                 };
                 if let Some(pf) = platform {
                     let need = accepted_any
@@ -377,6 +389,31 @@ impl Lander {
         out.reference = Some(reference);
         out.control = Some(control);
         out
+    }
+
+    /// The plan mode in Landing: the paper's direct landing, or the hover-then-descend
+    /// baseline (Hover until the vehicle has stayed within `planner.hover_settle_radius_m` of the
+    /// station for `planner.hover_settle_s`, then Descend).
+    fn landing_mode(&mut self, now_s: f64, v: &VehicleState, pf: &PlatformEstimate) -> PlanMode {
+        let p = &self.params.planner;
+        if p.strategy == LandingStrategy::Direct {
+            return PlanMode::Landing;
+        }
+        if self.descending {
+            return PlanMode::Descend;
+        }
+        let station =
+            crate::planning::hover_target(p, &pf.state, self.params.platform.deck_height_m, 0.0);
+        if (station.p_ned_m - v.p_ned_m).norm() <= p.hover_settle_radius_m {
+            let since = *self.hover_since_s.get_or_insert(now_s);
+            if now_s - since >= p.hover_settle_s {
+                self.descending = true;
+                return PlanMode::Descend;
+            }
+        } else {
+            self.hover_since_s = None;
+        }
+        PlanMode::Hover
     }
 
     /// The touchdown tilt limit when the vehicle is in the touchdown zone: centre of mass less
@@ -574,6 +611,102 @@ mod tests {
             ],
             "t = {t}"
         );
+        let target = lander.fsm().touchdown_point_ned_m(&platform);
+        assert!(
+            (p - target).norm() < params.fsm.end_distance_m + 0.02,
+            "{p} vs {target}"
+        );
+        assert!(lander.first_detection_s().is_some());
+    }
+
+    #[test]
+    fn given_hover_then_descend_strategy_then_it_holds_station_then_descends_to_end() {
+        let mut params = Params::defaults().unwrap();
+        params.planner.strategy = LandingStrategy::HoverThenDescend;
+        let mut modes: Vec<PlanMode> = vec![];
+        let mut lander = Lander::new(&params).unwrap();
+        let b = lander.blsc().mapper().b_hat_mps2();
+        let platform = PlatformState {
+            p_ne_m: Vector2::new(4.0, 1.0),
+            speed_mps: 0.0,
+            heading_rad: 0.0,
+            yaw_rate_radps: 0.0,
+        };
+        let (mut p, mut v) = (Vector3::new(-1.0, 1.0, 0.0), Vector3::zeros());
+        let dt = 0.01;
+        let mut t: f64 = 0.0;
+        let mut states = vec![FlightState::StandBy];
+        while t < 40.0 {
+            let mut meas = vec![];
+            if (t / 0.5).fract() < dt / 0.5 {
+                meas.push(PlatformMeasurement {
+                    t_s: t,
+                    source: MeasurementSource::Gps,
+                    p_ne_m: platform.p_ne_m,
+                    heading_rad: Some(0.0),
+                    cov_p_m2: Matrix2::identity() * 0.09,
+                    var_heading_rad2: 0.01,
+                });
+            }
+            // Vision within 3.5 m behind the plate.
+            let rel = platform.p_ne_m - p.xy();
+            if rel.x > 0.0 && rel.norm() < 3.5 && (t / 0.033).fract() < dt / 0.033 {
+                meas.push(PlatformMeasurement {
+                    t_s: t,
+                    source: MeasurementSource::Vision,
+                    p_ne_m: platform.p_ne_m,
+                    heading_rad: Some(0.0),
+                    cov_p_m2: Matrix2::identity() * 1e-4,
+                    var_heading_rad2: 1e-4,
+                });
+            }
+            let out = lander.update(
+                t,
+                &LanderInput {
+                    vehicle: Some(VehicleState {
+                        t_s: t,
+                        p_ned_m: p,
+                        v_ned_mps: v,
+                        q_ned_frd: UnitQuaternion::identity(),
+                    }),
+                    measurements: &meas,
+                    autopilot_landed: false,
+                },
+            );
+            if let Some(tr) = out.transition {
+                states.push(tr.to);
+            }
+            if let Some(r) = out.replan.filter(|r| r.accepted) {
+                if modes.last() != Some(&r.mode) {
+                    modes.push(r.mode);
+                }
+            }
+            match out.command {
+                LanderCommand::Setpoint(sp) => step(&mut p, &mut v, &sp, b, dt),
+                LanderCommand::MotorsOff => break,
+                LanderCommand::HandBack => panic!("failsafe: {:?}", out.transition),
+                LanderCommand::Idle => {}
+            }
+            t += dt;
+        }
+        assert_eq!(
+            states,
+            vec![
+                FlightState::StandBy,
+                FlightState::Search,
+                FlightState::Landing,
+                FlightState::End
+            ],
+            "t = {t}"
+        );
+        // Given the baseline, then Landing first holds the station, then descends.
+        let hover = modes.iter().position(|m| *m == PlanMode::Hover);
+        let descend = modes.iter().position(|m| *m == PlanMode::Descend);
+        assert!(
+            matches!((hover, descend), (Some(h), Some(d)) if h < d),
+            "modes {modes:?}"
+        );
+        assert!(!modes.contains(&PlanMode::Landing), "modes {modes:?}");
         let target = lander.fsm().touchdown_point_ned_m(&platform);
         assert!(
             (p - target).norm() < params.fsm.end_distance_m + 0.02,

@@ -60,6 +60,27 @@ fn deg_to_rad<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     f64::deserialize(d).map(f64::to_radians)
 }
 
+/// How Landing approaches the platform.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LandingStrategy {
+    /// The paper's direct landing: one trajectory to the touchdown point.
+    Direct,
+    /// Baseline in the style of the related work and PX4's precision landing: match the
+    /// platform's speed and hold station behind it with the tag in view until the estimate
+    /// settles, then approach and descend slowly.
+    HoverThenDescend,
+}
+
+impl fmt::Display for LandingStrategy {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Direct => write!(f, "direct"),
+            Self::HoverThenDescend => write!(f, "hover-then-descend"),
+        }
+    }
+}
+
 /// Which sliding controller is used (paper II-C and its baseline).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -192,6 +213,17 @@ pub struct PlannerParams {
     pub latency_s: f64,
     /// Landing: below this UAV-target distance the objective switches to minimum time, m.
     pub min_time_switch_distance_m: f64,
+    /// Landing strategy: `direct` (paper) or `hover_then_descend` (baseline).
+    pub strategy: LandingStrategy,
+    /// Hover-then-descend: station height above the deck, m.
+    pub hover_height_above_deck_m: f64,
+    /// Hover-then-descend: the station is held when the vehicle stays within this distance of
+    /// it, m.
+    pub hover_settle_radius_m: f64,
+    /// Hover-then-descend: time held at the station before descending, s.
+    pub hover_settle_s: f64,
+    /// Hover-then-descend: mean approach speed relative to the platform while descending, m/s.
+    pub descent_approach_speed_mps: f64,
 }
 
 /// Platform EKF (paper II-D).
@@ -722,6 +754,22 @@ impl Params {
             "planner.landing_approach_speed_mps",
             p.landing_approach_speed_mps,
             50.0,
+        )?;
+        pos(
+            "planner.hover_height_above_deck_m",
+            p.hover_height_above_deck_m,
+            10.0,
+        )?;
+        pos(
+            "planner.hover_settle_radius_m",
+            p.hover_settle_radius_m,
+            5.0,
+        )?;
+        nonneg("planner.hover_settle_s", p.hover_settle_s, 60.0)?;
+        pos(
+            "planner.descent_approach_speed_mps",
+            p.descent_approach_speed_mps,
+            10.0,
         )?;
         nonneg(
             "planner.search_offset_behind_m",

@@ -7,7 +7,7 @@
 pub mod runner;
 pub mod stats;
 
-use crate::params::{ControllerVariant, Params};
+use crate::params::{ControllerVariant, LandingStrategy, Params};
 use clap::{Args, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
@@ -31,6 +31,24 @@ impl From<CliVariant> for ControllerVariant {
         match v {
             CliVariant::Turbulent => Self::Turbulent,
             CliVariant::Standard => Self::Standard,
+        }
+    }
+}
+
+/// Landing strategy on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum CliStrategy {
+    /// The paper's direct landing.
+    Direct,
+    /// Baseline: hold station behind the platform with the tag in view, then descend slowly.
+    HoverThenDescend,
+}
+
+impl From<CliStrategy> for LandingStrategy {
+    fn from(v: CliStrategy) -> Self {
+        match v {
+            CliStrategy::Direct => Self::Direct,
+            CliStrategy::HoverThenDescend => Self::HoverThenDescend,
         }
     }
 }
@@ -60,6 +78,9 @@ pub struct CampaignArgs {
     /// Controller variant (default: the params file's).
     #[arg(long, value_enum)]
     pub controller: Option<CliVariant>,
+    /// Landing strategy (default: the params file's `planner.strategy`).
+    #[arg(long, value_enum)]
+    pub planner: Option<CliStrategy>,
     /// Worker threads (0 = all cores).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
@@ -151,6 +172,7 @@ fn error_result(seed: u64, opts: &RunOptions, message: String) -> RunResult {
         outcome: "error".into(),
         reason: Some(message),
         controller: opts.variant.to_string(),
+        planner: opts.params.planner.strategy.to_string(),
         first_detection_s: None,
         landing_time_s: None,
         since_maneuver_start_s: None,
@@ -249,15 +271,19 @@ fn run_campaign(args: &CampaignArgs) -> Result<(), CampaignError> {
     )?;
     let mut opts = opts;
     opts.trace = args.trace_dir.is_some();
+    if let Some(s) = args.planner {
+        opts.params.planner.strategy = s.into();
+    }
     let seeds = match &args.seeds {
         Some(s) => parse_seed_range(s)?,
         None => args.seed..args.seed.saturating_add(args.runs.max(1)),
     };
     let out = args.out.clone().unwrap_or_else(|| {
         PathBuf::from(format!(
-            "out/campaign-{}-{}-{}-{}.jsonl",
+            "out/campaign-{}-{}-{}-{}-{}.jsonl",
             file_stem(&args.scenario),
             opts.variant,
+            opts.params.planner.strategy,
             seeds.start,
             seeds.end
         ))

@@ -149,6 +149,9 @@ pub struct RunResult {
     pub reason: Option<String>,
     /// Controller variant.
     pub controller: String,
+    /// Landing strategy (`direct`, `hover-then-descend`).
+    #[serde(default)]
+    pub planner: String,
     /// Exposure time of the first accepted tag detection (world / autopilot time), s.
     pub first_detection_s: Option<f64>,
     /// Touchdown (world truth) minus the first detection, s; landed runs only.
@@ -1057,6 +1060,7 @@ pub fn run_one(
         outcome,
         reason,
         controller: opts.variant.to_string(),
+        planner: opts.params.planner.strategy.to_string(),
         first_detection_s,
         landing_time_s: match (landed, touchdown, first_detection_s) {
             (true, Some(t), Some(d)) => Some(t.t_s - d),

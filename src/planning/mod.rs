@@ -77,7 +77,7 @@ pub use solver::{
     MinTimeSeed, Objective, PlanFailure, SolveInfo, TrajectorySolver, BOUND_REL_TOL,
     TERMINAL_ABS_TOL,
 };
-pub use targets::{landing_target, search_target};
+pub use targets::{hover_target, landing_target, search_target};
 pub use trajectory::{KinematicState, Trajectory, TrajectorySample};
 
 use crate::estimation::PlatformState;
@@ -110,10 +110,14 @@ pub enum PlanError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum PlanMode {
-    /// Fly to the predicted rendezvous behind the platform, minimum time.
+    /// Fly to the predicted rendezvous behind the platform (minimum jerk, capped speed).
     Search,
     /// Fly to the touchdown point: minimum jerk far away, minimum time near.
     Landing,
+    /// Baseline hover-then-descend: hold the station behind and above the touchdown point.
+    Hover,
+    /// Baseline hover-then-descend: slow minimum-jerk approach to the touchdown point.
+    Descend,
 }
 
 /// Input of one replan.
@@ -306,8 +310,7 @@ impl Planner {
         let mut x0 = input.uav;
         x0.a_ned_mps2 = x0.a_ned_mps2.map(|a| a.clamp(-a_max, a_max));
         let (result, target, lead, residual) = match input.mode {
-            PlanMode::Search => self.plan_to_platform(now_s, &x0, input, PlanMode::Search),
-            PlanMode::Landing => self.plan_to_platform(now_s, &x0, input, PlanMode::Landing),
+            mode => self.plan_to_platform(now_s, &x0, input, mode),
         };
         self.status.mode = Some(input.mode);
         self.status.lead_time_s = lead;
@@ -406,11 +409,14 @@ impl Planner {
         let lat = p.latency_s;
         let target_at = |t: f64| match mode {
             PlanMode::Search => search_target(&p, &input.platform, input.deck_height_m, lat + t),
-            PlanMode::Landing => landing_target(&p, &input.platform, input.deck_height_m, lat + t),
+            PlanMode::Landing | PlanMode::Descend => {
+                landing_target(&p, &input.platform, input.deck_height_m, lat + t)
+            }
+            PlanMode::Hover => hover_target(&p, &input.platform, input.deck_height_m, lat + t),
         };
         let xf_lat = target_at(0.0);
         let min_jerk = match mode {
-            PlanMode::Search => true,
+            PlanMode::Search | PlanMode::Hover | PlanMode::Descend => true,
             // The switch uses the UAV-tag distance d of eq. 1 now (touchdown point not
             // predicted).
             PlanMode::Landing => {
@@ -459,7 +465,8 @@ impl Planner {
         let first = if min_jerk {
             let speed = match mode {
                 PlanMode::Search => p.search_cruise_speed_mps,
-                PlanMode::Landing => p.landing_approach_speed_mps,
+                PlanMode::Landing | PlanMode::Hover => p.landing_approach_speed_mps,
+                PlanMode::Descend => p.descent_approach_speed_mps,
             };
             let cruise = ((xf_rel.p_ned_m - x0_rel.p_ned_m).norm() / (speed * dt)).ceil() as usize;
             ((p.min_jerk_time_factor * n_mt as f64).ceil() as usize)

@@ -51,6 +51,27 @@ pub fn search_target(
     }
 }
 
+/// Hover-then-descend station predicted `lead_time_s` ahead: `landing_offset_behind_m` behind
+/// P at NED z = −(deck + hover_height_above_deck), with the platform's velocity (the baseline
+/// holds it with the tag in view before descending).
+pub fn hover_target(
+    params: &PlannerParams,
+    platform_now: &PlatformState,
+    deck_height_m: f64,
+    lead_time_s: f64,
+) -> KinematicState {
+    let pf = platform_now.predict(lead_time_s);
+    KinematicState {
+        p_ned_m: behind(
+            &pf,
+            params.landing_offset_behind_m,
+            -(deck_height_m + params.hover_height_above_deck_m),
+        ),
+        v_ned_mps: platform_velocity_ned_mps(&pf),
+        a_ned_mps2: Vector3::zeros(),
+    }
+}
+
 /// Landing (touchdown) target predicted `lead_time_s` ahead (the planner passes the compute
 /// latency plus the planned duration): P(now + lead) − landing_offset_behind · h at
 /// NED z = −deck height; final velocity = platform velocity plus `landing_descent_speed_mps`
