@@ -309,9 +309,7 @@ impl Planner {
         let a_max = self.params.a_max_mps2;
         let mut x0 = input.uav;
         x0.a_ned_mps2 = x0.a_ned_mps2.map(|a| a.clamp(-a_max, a_max));
-        let (result, target, lead, residual) = match input.mode {
-            mode => self.plan_to_platform(now_s, &x0, input, mode),
-        };
+        let (result, target, lead, residual) = self.plan_to_platform(now_s, &x0, input, input.mode);
         self.status.mode = Some(input.mode);
         self.status.lead_time_s = lead;
         self.status.target_residual_s = residual;
