@@ -97,11 +97,13 @@ class McapLogTest(unittest.TestCase):
         # The vehicle climbed: Stand By takes it to the paper's start height (1.3 m).
         self.assertLess(min(s["p_ned_m"][2] for _, s in states), -1.0)
 
-    def test_fsm_goes_stand_by_to_search_to_landing(self):
+    def test_fsm_goes_stand_by_to_landing_and_ends(self):
         tr = [(m["from"], m["to"]) for _, m in self.messages["/fsm/transition"]]
-        self.assertIn(("stand_by", "search"), tr)
+        # Stand By leaves for Search, or straight for Landing when the tag is already in view.
+        self.assertEqual(tr[0][0], "stand_by", tr)
+        self.assertIn(tr[0][1], ("search", "landing"), tr)
+        self.assertTrue(any(to == "landing" for _, to in tr), tr)
         if self.outcome["landed"]:
-            self.assertIn(("search", "landing"), tr)
             self.assertEqual(tr[-1], ("landing", "end"))
         for _, m in self.messages["/fsm/transition"]:
             self.assertTrue(m["reason"], m)
