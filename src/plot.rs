@@ -47,7 +47,8 @@ pub enum PlotError {
     },
 }
 
-fn load_font() -> Result<(), PlotError> {
+/// Registers the label font with plotters (once per process is enough).
+pub fn load_font() -> Result<(), PlotError> {
     let bytes = std::fs::read(FONT_PATH).map_err(|e| PlotError::Font {
         path: FONT_PATH.into(),
         message: e.to_string(),

@@ -4,6 +4,7 @@
 //! Sharding: `--seeds A..B` runs seeds A to B - 1; `dynland campaign merge FILES...` summarises
 //! the JSON-line files of several shards as one campaign.
 
+pub mod report;
 pub mod runner;
 pub mod stats;
 
@@ -107,6 +108,16 @@ pub enum CampaignCommand {
         /// Print the summary as one JSON object.
         #[arg(long)]
         json: bool,
+    },
+    /// Figures of JSON-line files, one group per file: success.png, landing_times.png,
+    /// touchdown.png and report.md in `--out`.
+    Report {
+        /// JSON-line files (one group each, labelled by the file stem).
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// Output directory.
+        #[arg(long, default_value = "out/report")]
+        out: PathBuf,
     },
 }
 
@@ -249,6 +260,13 @@ pub fn run_cli(args: CampaignArgs) -> Result<(), String> {
         Some(CampaignCommand::Merge { files, json }) => {
             merge(files, *json).map_err(|e| e.to_string())
         }
+        Some(CampaignCommand::Report { files, out }) => report::write_report(files, out)
+            .map(|paths| {
+                for p in paths {
+                    println!("{}", p.display());
+                }
+            })
+            .map_err(|e| e.to_string()),
         None => run_campaign(&args).map_err(|e| e.to_string()),
     }
 }

@@ -6,6 +6,10 @@
 //! - `cargo xtask demo [ARGS...]`: deps, then the main job (`dynland demo ARGS...`, release build).
 //! - `cargo xtask test`: deps, then formatting, clippy, the whole test suite (Rust and the Python
 //!   interop tests against independent peers).
+//! - `cargo xtask report [SEEDS]`: deps, then the paper's experiments as campaigns (static and
+//!   moving with the turbulence-aware and the standard BLSC and the hover-then-descend baseline,
+//!   and the truck) over seeds `0..SEEDS` (default 200), then `dynland campaign report` into
+//!   `docs/figures/`.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};
@@ -31,12 +35,13 @@ fn main() -> ExitCode {
         Some("deps") => deps(),
         Some("demo") => deps().and_then(|()| demo(&args[1..])),
         Some("test") => deps().and_then(|()| test()),
+        Some("report") => deps().and_then(|()| report(args.get(1).map(String::as_str))),
         Some("help") | Some("--help") | Some("-h") | None => {
-            println!("usage: cargo xtask <deps | demo [ARGS...] | test>");
+            println!("usage: cargo xtask <deps | demo [ARGS...] | test | report [SEEDS]>");
             Ok(())
         }
         Some(other) => Err(format!(
-            "unknown task `{other}`; expected one of: deps, demo, test"
+            "unknown task `{other}`; expected one of: deps, demo, test, report"
         )),
     };
     match result {
@@ -159,6 +164,87 @@ fn demo(args: &[String]) -> Result<(), String> {
     let bin = target.join("release").join("dynland");
     let mut c = Command::new(bin);
     c.arg("demo").args(args).current_dir(root());
+    run(&mut c)
+}
+
+/// The campaigns of the report: (label, scenario, params, extra arguments).
+const REPORT_RUNS: [(&str, &str, &str, &[&str]); 7] = [
+    (
+        "static-turbulent",
+        "static",
+        "params/default.toml",
+        &["--controller", "turbulent"],
+    ),
+    (
+        "static-standard",
+        "static",
+        "params/default.toml",
+        &["--controller", "standard"],
+    ),
+    (
+        "static-hover-then-descend",
+        "static",
+        "params/default.toml",
+        &["--planner", "hover-then-descend"],
+    ),
+    (
+        "moving-turbulent",
+        "moving",
+        "params/default.toml",
+        &["--controller", "turbulent"],
+    ),
+    (
+        "moving-standard",
+        "moving",
+        "params/default.toml",
+        &["--controller", "standard"],
+    ),
+    (
+        "moving-hover-then-descend",
+        "moving",
+        "params/default.toml",
+        &["--planner", "hover-then-descend"],
+    ),
+    (
+        "truck-turbulent",
+        "truck",
+        "params/truck.toml",
+        &["--controller", "turbulent"],
+    ),
+];
+
+fn report(seeds: Option<&str>) -> Result<(), String> {
+    let n: u64 = match seeds {
+        Some(s) => s
+            .parse()
+            .map_err(|_| format!("report: SEEDS must be a whole number, got `{s}`"))?,
+        None => 200,
+    };
+    run(cargo().args(["build", "--release", "-p", "dynland"]))?;
+    let target = std::env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join("target"));
+    let bin = target.join("release").join("dynland");
+    let dir = root().join("out").join("report");
+    std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let mut files = vec![];
+    for (label, scenario, params, extra) in REPORT_RUNS {
+        let out = dir.join(format!("{label}.jsonl"));
+        let mut c = Command::new(&bin);
+        c.args(["campaign", "--scenario", scenario, "--params", params])
+            .args(extra)
+            .args(["--seeds", &format!("0..{n}"), "--out"])
+            .arg(&out)
+            .current_dir(root());
+        run(&mut c)?;
+        files.push(out);
+    }
+    let mut c = Command::new(&bin);
+    c.args(["campaign", "report"])
+        .args(&files)
+        .arg("--out")
+        .arg(root().join("docs").join("figures"))
+        .current_dir(root());
     run(&mut c)
 }
 
