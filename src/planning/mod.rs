@@ -160,7 +160,7 @@ pub struct PlannerStatus {
     pub objective: Option<Objective>,
     /// Horizon N of the current plan, steps.
     pub steps: usize,
-    /// Single-axis Clarabel QPs solved in the last replan (search and fixed point included).
+    /// Single-axis Clarabel QPs solved in the last replan (every horizon tried included).
     pub qp_solves: u32,
     /// Interior-point iterations in the last replan.
     pub iterations: u32,
