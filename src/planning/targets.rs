@@ -28,6 +28,24 @@ pub fn platform_velocity_ned_mps(platform: &PlatformState) -> Vector3<f64> {
     Vector3::new(v.x, v.y, 0.0)
 }
 
+/// A point on the platform predicted `lead_time_s` ahead: `behind_m` behind P(now + lead) along
+/// −h, `height_m` above the deck, moving with the platform plus `descent_mps` downward; final
+/// acceleration 0. The shared form of the three targets below.
+fn on_platform(
+    platform_now: &PlatformState,
+    lead_time_s: f64,
+    behind_m: f64,
+    z_ned_m: f64,
+    descent_mps: f64,
+) -> KinematicState {
+    let pf = platform_now.predict(lead_time_s);
+    KinematicState {
+        p_ned_m: behind(&pf, behind_m, z_ned_m),
+        v_ned_mps: platform_velocity_ned_mps(&pf) + Vector3::new(0.0, 0.0, descent_mps),
+        a_ned_mps2: Vector3::zeros(),
+    }
+}
+
 /// Search (rendezvous) target predicted `lead_time_s` ahead (the planner passes the compute
 /// latency plus the planned duration, so the plan ends where the point will be):
 /// P(now + lead) − search_offset_behind · h at NED z = −(deck + search_height_above_deck), the
@@ -39,16 +57,13 @@ pub fn search_target(
     deck_height_m: f64,
     lead_time_s: f64,
 ) -> KinematicState {
-    let pf = platform_now.predict(lead_time_s);
-    KinematicState {
-        p_ned_m: behind(
-            &pf,
-            params.search_offset_behind_m,
-            -(deck_height_m + params.search_height_above_deck_m),
-        ),
-        v_ned_mps: platform_velocity_ned_mps(&pf),
-        a_ned_mps2: Vector3::zeros(),
-    }
+    on_platform(
+        platform_now,
+        lead_time_s,
+        params.search_offset_behind_m,
+        -(deck_height_m + params.search_height_above_deck_m),
+        0.0,
+    )
 }
 
 /// Hover-then-descend station predicted `lead_time_s` ahead: `landing_offset_behind_m` behind
@@ -60,37 +75,30 @@ pub fn hover_target(
     deck_height_m: f64,
     lead_time_s: f64,
 ) -> KinematicState {
-    let pf = platform_now.predict(lead_time_s);
-    KinematicState {
-        p_ned_m: behind(
-            &pf,
-            params.landing_offset_behind_m,
-            -(deck_height_m + params.hover_height_above_deck_m),
-        ),
-        v_ned_mps: platform_velocity_ned_mps(&pf),
-        a_ned_mps2: Vector3::zeros(),
-    }
+    on_platform(
+        platform_now,
+        lead_time_s,
+        params.landing_offset_behind_m,
+        -(deck_height_m + params.hover_height_above_deck_m),
+        0.0,
+    )
 }
 
 /// Landing (touchdown) target predicted `lead_time_s` ahead (the planner passes the compute
 /// latency plus the planned duration): P(now + lead) − landing_offset_behind · h at
-/// NED z = −deck height; final velocity = platform velocity plus `landing_descent_speed_mps`
-/// downward (+z in NED); final acceleration 0.
+/// NED z = −(deck + landing_height_above_deck); final velocity = platform velocity plus
+/// `landing_descent_speed_mps` downward (+z in NED); final acceleration 0.
 pub fn landing_target(
     params: &PlannerParams,
     platform_now: &PlatformState,
     deck_height_m: f64,
     lead_time_s: f64,
 ) -> KinematicState {
-    let pf = platform_now.predict(lead_time_s);
-    KinematicState {
-        p_ned_m: behind(
-            &pf,
-            params.landing_offset_behind_m,
-            -(deck_height_m + params.landing_height_above_deck_m),
-        ),
-        v_ned_mps: platform_velocity_ned_mps(&pf)
-            + Vector3::new(0.0, 0.0, params.landing_descent_speed_mps),
-        a_ned_mps2: Vector3::zeros(),
-    }
+    on_platform(
+        platform_now,
+        lead_time_s,
+        params.landing_offset_behind_m,
+        -(deck_height_m + params.landing_height_above_deck_m),
+        params.landing_descent_speed_mps,
+    )
 }
