@@ -536,95 +536,22 @@ mod tests {
         }
     }
 
-    /// Closed loop on a point mass with perfect GPS-like and vision-like measurements of a
-    /// static platform: Stand By → Search → Landing → End, with every stage's reason.
-    #[test]
-    fn given_point_mass_and_static_platform_then_full_mission_reaches_end() {
-        let params = Params::defaults().unwrap();
-        let mut lander = Lander::new(&params).unwrap();
-        let b = lander.blsc().mapper().b_hat_mps2();
-        let platform = PlatformState {
-            p_ne_m: Vector2::new(4.0, 1.0),
-            speed_mps: 0.0,
-            heading_rad: 0.0,
-            yaw_rate_radps: 0.0,
-        };
-        let (mut p, mut v) = (Vector3::new(-1.0, 1.0, 0.0), Vector3::zeros());
-        let dt = 0.01;
-        let mut t: f64 = 0.0;
-        let mut states = vec![FlightState::StandBy];
-        while t < 40.0 {
-            let mut meas = vec![];
-            if (t / 0.5).fract() < dt / 0.5 {
-                meas.push(PlatformMeasurement {
-                    t_s: t,
-                    source: MeasurementSource::Gps,
-                    p_ne_m: platform.p_ne_m,
-                    heading_rad: Some(0.0),
-                    cov_p_m2: Matrix2::identity() * 0.09,
-                    var_heading_rad2: 0.01,
-                });
-            }
-            // Vision within 3.5 m behind the plate.
-            let rel = platform.p_ne_m - p.xy();
-            if rel.x > 0.0 && rel.norm() < 3.5 && (t / 0.033).fract() < dt / 0.033 {
-                meas.push(PlatformMeasurement {
-                    t_s: t,
-                    source: MeasurementSource::Vision,
-                    p_ne_m: platform.p_ne_m,
-                    heading_rad: Some(0.0),
-                    cov_p_m2: Matrix2::identity() * 1e-4,
-                    var_heading_rad2: 1e-4,
-                });
-            }
-            let out = lander.update(
-                t,
-                &LanderInput {
-                    vehicle: Some(VehicleState {
-                        t_s: t,
-                        p_ned_m: p,
-                        v_ned_mps: v,
-                        q_ned_frd: UnitQuaternion::identity(),
-                    }),
-                    measurements: &meas,
-                    autopilot_landed: false,
-                },
-            );
-            if let Some(tr) = out.transition {
-                states.push(tr.to);
-            }
-            match out.command {
-                LanderCommand::Setpoint(sp) => step(&mut p, &mut v, &sp, b, dt),
-                LanderCommand::MotorsOff => break,
-                LanderCommand::HandBack => panic!("failsafe: {:?}", out.transition),
-                LanderCommand::Idle => {}
-            }
-            t += dt;
-        }
-        assert_eq!(
-            states,
-            vec![
-                FlightState::StandBy,
-                FlightState::Search,
-                FlightState::Landing,
-                FlightState::End
-            ],
-            "t = {t}"
-        );
-        let target = lander.fsm().touchdown_point_ned_m(&platform);
-        assert!(
-            (p - target).norm() < params.fsm.end_distance_m + 0.02,
-            "{p} vs {target}"
-        );
-        assert!(lander.first_detection_s().is_some());
+    /// What a closed-loop point-mass mission against a static platform went through.
+    struct Mission {
+        lander: Lander,
+        platform: PlatformState,
+        p: Vector3<f64>,
+        t: f64,
+        states: Vec<FlightState>,
+        modes: Vec<PlanMode>,
     }
 
-    #[test]
-    fn given_hover_then_descend_strategy_then_it_holds_station_then_descends_to_end() {
-        let mut params = Params::defaults().unwrap();
-        params.planner.strategy = LandingStrategy::HoverThenDescend;
+    /// Flies `params` on a point mass with GPS-like (2 Hz) and vision-like (30 Hz, within
+    /// 3.5 m behind the plate) measurements of a static platform, until the motors stop or
+    /// 40 s; records the FSM states and the accepted plan modes.
+    fn fly_static_mission(params: &Params) -> Mission {
         let mut modes: Vec<PlanMode> = vec![];
-        let mut lander = Lander::new(&params).unwrap();
+        let mut lander = Lander::new(params).unwrap();
         let b = lander.blsc().mapper().b_hat_mps2();
         let platform = PlatformState {
             p_ne_m: Vector2::new(4.0, 1.0),
@@ -689,30 +616,74 @@ mod tests {
             }
             t += dt;
         }
-        assert_eq!(
+        Mission {
+            lander,
+            platform,
+            p,
+            t,
             states,
+            modes,
+        }
+    }
+
+    /// Closed loop on a point mass with perfect GPS-like and vision-like measurements of a
+    /// static platform: Stand By → Search → Landing → End, with every stage's reason.
+    #[test]
+    fn given_point_mass_and_static_platform_then_full_mission_reaches_end() {
+        let params = Params::defaults().unwrap();
+        let m = fly_static_mission(&params);
+        assert_eq!(
+            m.states,
             vec![
                 FlightState::StandBy,
                 FlightState::Search,
                 FlightState::Landing,
                 FlightState::End
             ],
-            "t = {t}"
+            "t = {}",
+            m.t
+        );
+        let target = m.lander.fsm().touchdown_point_ned_m(&m.platform);
+        assert!(
+            (m.p - target).norm() < params.fsm.end_distance_m + 0.02,
+            "{} vs {target}",
+            m.p
+        );
+        assert!(m.lander.first_detection_s().is_some());
+    }
+
+    #[test]
+    fn given_hover_then_descend_strategy_then_it_holds_station_then_descends_to_end() {
+        let mut params = Params::defaults().unwrap();
+        params.planner.strategy = LandingStrategy::HoverThenDescend;
+        let m = fly_static_mission(&params);
+        assert_eq!(
+            m.states,
+            vec![
+                FlightState::StandBy,
+                FlightState::Search,
+                FlightState::Landing,
+                FlightState::End
+            ],
+            "t = {}",
+            m.t
         );
         // Given the baseline, then Landing first holds the station, then descends.
-        let hover = modes.iter().position(|m| *m == PlanMode::Hover);
-        let descend = modes.iter().position(|m| *m == PlanMode::Descend);
+        let hover = m.modes.iter().position(|x| *x == PlanMode::Hover);
+        let descend = m.modes.iter().position(|x| *x == PlanMode::Descend);
         assert!(
             matches!((hover, descend), (Some(h), Some(d)) if h < d),
-            "modes {modes:?}"
+            "modes {:?}",
+            m.modes
         );
-        assert!(!modes.contains(&PlanMode::Landing), "modes {modes:?}");
-        let target = lander.fsm().touchdown_point_ned_m(&platform);
+        assert!(!m.modes.contains(&PlanMode::Landing), "modes {:?}", m.modes);
+        let target = m.lander.fsm().touchdown_point_ned_m(&m.platform);
         assert!(
-            (p - target).norm() < params.fsm.end_distance_m + 0.02,
-            "{p} vs {target}"
+            (m.p - target).norm() < params.fsm.end_distance_m + 0.02,
+            "{} vs {target}",
+            m.p
         );
-        assert!(lander.first_detection_s().is_some());
+        assert!(m.lander.first_detection_s().is_some());
     }
 
     #[test]
