@@ -470,6 +470,25 @@ pub struct VisionParams {
     /// A frame whose exposure time is farther than this from the nearest kept vehicle pose
     /// (extrapolation) gives no measurement, s.
     pub max_pose_gap_s: f64,
+    /// View gate: with no recent measurement, a frame is searched only when the bundle can be in
+    /// it according to the platform estimate (in range, its tag face turned to the camera, inside
+    /// the image), each test widened by `gate_sigmas` times the estimate's uncertainty. Frames
+    /// that cannot show the bundle are skipped (outcome `out_of_view`), which saves the
+    /// full-frame search while the platform is behind, beside or far from the camera.
+    pub gate_enable: bool,
+    /// View gate: uncertainty multiplier (k sigma) on position and heading.
+    pub gate_sigmas: f64,
+    /// View gate: floor of the platform position 1-sigma used by the gate, m (covers an
+    /// over-confident GPS estimate).
+    pub gate_min_sigma_pos_m: f64,
+    /// View gate: floor of the platform heading 1-sigma used by the gate (file key
+    /// `gate_min_sigma_heading_deg`).
+    #[serde(rename = "gate_min_sigma_heading_deg", deserialize_with = "deg_to_rad")]
+    pub gate_min_sigma_heading_rad: f64,
+    /// View gate: the bundle counts as out of range when its largest tag would be imaged
+    /// smaller than this edge, px (fronto-parallel at the nearest distance the uncertainty
+    /// allows).
+    pub gate_min_tag_px: f64,
 }
 
 /// All parameters of the flight core.
@@ -1129,6 +1148,20 @@ impl Params {
             ));
         }
         pos("vision.max_pose_gap_s", v.max_pose_gap_s, 5.0)?;
+        check_range("vision.gate_sigmas", v.gate_sigmas, 1.0, 10.0, false)?;
+        nonneg("vision.gate_min_sigma_pos_m", v.gate_min_sigma_pos_m, 100.0)?;
+        nonneg(
+            "vision.gate_min_sigma_heading_deg",
+            v.gate_min_sigma_heading_rad.to_degrees(),
+            180.0,
+        )?;
+        check_range(
+            "vision.gate_min_tag_px",
+            v.gate_min_tag_px,
+            1.0,
+            200.0,
+            false,
+        )?;
         Ok(())
     }
 }

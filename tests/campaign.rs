@@ -49,6 +49,34 @@ fn same_seed_gives_the_same_run_twice() {
 }
 
 #[test]
+fn view_gate_skips_frames_without_changing_the_flight() {
+    // Given the moving scenario flown with the view gate on, and again with it off
+    let opts = short_options(9.0);
+    let mut pipe = VisionPipeline::new(&opts.params).expect("pipeline");
+    let gated = run_one(&opts, 5, &mut pipe).expect("gated run");
+    let mut off = opts.clone();
+    off.params.vision.gate_enable = false;
+    let mut pipe_off = VisionPipeline::new(&off.params).expect("pipeline");
+    let full = run_one(&off, 5, &mut pipe_off).expect("ungated run");
+    // Then the gate skipped frames (the platform starts behind the camera's plate side)...
+    assert!(
+        gated.frames_out_of_view > 20,
+        "frames skipped: {}",
+        gated.frames_out_of_view
+    );
+    assert_eq!(full.frames_out_of_view, 0);
+    // ...none of them with a bundle tag in view (truth), and the flight is the same setpoint
+    // for setpoint: every skipped frame would have given no measurement.
+    assert!(
+        !gated.visible_frame_outcomes.contains_key("out_of_view"),
+        "{:?}",
+        gated.visible_frame_outcomes
+    );
+    assert_eq!(gated.detections, full.detections);
+    assert_eq!(gated.setpoint_hash, full.setpoint_hash);
+}
+
+#[test]
 fn short_campaign_summary_is_consistent() {
     let opts = short_options(5.0);
     let bar = indicatif::ProgressBar::hidden();

@@ -708,7 +708,7 @@ mod camera {
                     .probe
                     .tag_corners_px(&body, &platform, &self.scene)
                     .iter()
-                    .any(|t| t.fully_in_image);
+                    .any(|t| t.visible());
                 if visible {
                     world.note_first_tag_visible(now);
                 }

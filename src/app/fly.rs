@@ -27,6 +27,7 @@ use crate::log::records::*;
 use crate::log::{FlightLog, LogError};
 use crate::params::{ControllerVariant, FailsafeAction, Params};
 use crate::vision::worker::{VisionEvent, VisionWorker};
+use crate::vision::PlatformPrior;
 use crate::vision::VehiclePose;
 use mavlink::dialects::common::{self as c, MavMessage};
 use mavlink::MavHeader;
@@ -538,6 +539,14 @@ impl Shell {
         let solve_us = t_solve.elapsed().as_secs_f64() * 1e6;
         self.pending = measurements;
         self.pending.clear();
+        if let Some(w) = self.vision.as_ref() {
+            w.push_prior(
+                self.lander
+                    .ekf()
+                    .estimate_at(now)
+                    .map(|e| PlatformPrior::from_estimate(&e)),
+            );
+        }
         // Log what the core did.
         for (m, o) in self.lander.last_outcomes().to_vec() {
             let (outcome, nis) = match o {

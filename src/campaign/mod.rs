@@ -196,6 +196,7 @@ fn error_result(seed: u64, opts: &RunOptions, message: String) -> RunResult {
         replans: 0,
         detections: 0,
         frames: 0,
+        frames_out_of_view: 0,
         gps_fixes: 0,
         sim_time_s: 0.0,
         wall_s: 0.0,

@@ -29,7 +29,7 @@ use crate::fsm::FlightState;
 use crate::geo::{Geodetic, LocalFrame};
 use crate::lander::{Lander, LanderCommand, LanderError, LanderInput};
 use crate::params::{ControllerVariant, FailsafeAction, Params};
-use crate::vision::{Frame, PoseHistory, VisionError, VisionPipeline};
+use crate::vision::{Frame, PlatformPrior, PoseHistory, VisionError, VisionPipeline};
 use dynland_sitl::camera::{
     BodyState, CameraConfig, CameraError, PlatformPose as CamPlatformPose, Renderer, SceneGeometry,
     TagSpec,
@@ -176,8 +176,12 @@ pub struct RunResult {
     pub replans: u64,
     /// Vision measurements delivered to the core.
     pub detections: u64,
-    /// Camera frames rendered and processed.
+    /// Camera frames taken (one per frame period; processed or skipped by the view gate).
     pub frames: u64,
+    /// Frames the view gate skipped (`vision.gate_*`): not rendered in process (the networked
+    /// simulator renders them and the app drops them unsearched).
+    #[serde(default)]
+    pub frames_out_of_view: u64,
     /// Ground-vehicle GPS fixes delivered to the core.
     pub gps_fixes: u64,
     /// Simulated time at the end of the run, s.
@@ -833,6 +837,8 @@ pub fn run_one(
     let mut pending_truth: Option<(Vector2<f64>, f64)> = None;
     let mut detections = 0u64;
     let mut frames = 0u64;
+    let mut frames_out_of_view = 0u64;
+    let mut pending_render: Option<(BodyState, CamPlatformPose)> = None;
     let mut tag_visible_frames = 0u64;
     let mut trace = Vec::new();
     let mut vision_trace = Vec::new();
@@ -908,6 +914,25 @@ pub fn run_one(
         if pending_detect_s.is_some() && (detect_due || render_due) {
             pending_detect_s = None;
             let t_exp = frame.t_exposure_s;
+            pipeline.set_prior(
+                app.lander
+                    .ekf()
+                    .estimate_at(now)
+                    .map(|e| PlatformPrior::from_estimate(&e)),
+            );
+            // Rendered only when it will be searched (the gate decides from what the app knows
+            // now, as `detect` does below); a skipped frame still advances the renderer's noise.
+            if let Some((body, plat)) = pending_render.take() {
+                if pipeline
+                    .gate_miss(frame.frame_id, t_exp, &app.poses)
+                    .is_none()
+                {
+                    renderer.render(&body, &plat, &scene, t_exp, &mut frame.pixels)?;
+                } else {
+                    renderer.skip();
+                    frames_out_of_view += 1;
+                }
+            }
             let out = pipeline.detect(now, &frame, &app.poses);
             if visible_pending {
                 let st = &out.status;
@@ -952,14 +977,14 @@ pub fn run_one(
             let visible = renderer
                 .tag_corners_px(&body, &plat, &scene)
                 .iter()
-                .any(|t| t.fully_in_image);
+                .any(|t| t.visible());
             if visible {
                 tag_visible_frames += 1;
                 if world.first_tag_visible_s().is_none() {
                     world.note_first_tag_visible(now);
                 }
             }
-            renderer.render(&body, &plat, &scene, now, &mut frame.pixels)?;
+            pending_render = Some((body, plat));
             frame.frame_id = next_frame;
             frame.t_exposure_s = now;
             next_frame += 1;
@@ -1076,6 +1101,7 @@ pub fn run_one(
         replans: app.replans,
         detections,
         frames,
+        frames_out_of_view,
         gps_fixes: app.gps_fixes,
         sim_time_s,
         wall_s: wall0.elapsed().as_secs_f64(),

@@ -215,7 +215,7 @@ fn render_one(
     let tc = r.tag_corners_px(&body, platform, scene);
     let in_view: Vec<_> = tc
         .iter()
-        .filter(|t| t.fully_in_image)
+        .filter(|t| t.visible())
         .filter_map(|t| t.corners_px.map(|c| (u32::from(t.id), c)))
         .collect();
     Ok(RenderedFrame {

@@ -20,7 +20,10 @@
 //! 4. [`VisionPipeline`]: camera → body (fixed extrinsic [`CameraExtrinsic`]) → local NED with
 //!    the vehicle pose interpolated at the exposure time ([`PoseHistory`]); P's (north, east),
 //!    heading and height, as a [`crate::estimation::PlatformMeasurement`] (`source = Vision`).
-//! 5. [`worker::VisionWorker`]: the detector runs off the control path: a capture thread fills a
+//! 5. [`ViewGate`]: with no recent measurement, a frame is searched only if the platform
+//!    estimate (widened by its uncertainty) puts the bundle in it; otherwise it is skipped with
+//!    outcome `out_of_view` (module `vision::gate`).
+//! 6. [`worker::VisionWorker`]: the detector runs off the control path: a capture thread fills a
 //!    single-slot mailbox (latest frame wins), a detection thread processes the newest frame and
 //!    sends results through a bounded channel (dropped, and counted, when the consumer lags).
 //!
@@ -85,6 +88,7 @@ pub mod bench;
 mod detector;
 mod error;
 mod frame;
+mod gate;
 mod history;
 mod pipeline;
 mod pnp;
@@ -96,6 +100,7 @@ pub use detector::{
 };
 pub use error::VisionError;
 pub use frame::Frame;
+pub use gate::{GateMiss, PlatformPrior, ViewGate};
 pub use history::{PoseHistory, PoseLookupError, VehiclePose};
 pub use pipeline::{
     level_attitude, CameraExtrinsic, PlatformFix, VisionOutcome, VisionOutput, VisionPipeline,

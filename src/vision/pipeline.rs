@@ -5,6 +5,7 @@
 use super::detector::{DetectCounts, PixelRect, TagDetector, TagObservation};
 use super::error::VisionError;
 use super::frame::Frame;
+use super::gate::{GateMiss, PlatformPrior, ViewGate};
 use super::history::{PoseHistory, VehiclePose};
 use super::pnp::{BundlePnp, CameraPose};
 use crate::estimation::{wrap_pi, MeasurementSource, PlatformMeasurement};
@@ -47,6 +48,8 @@ pub enum VisionOutcome {
     Measured,
     /// No bundle tag in the frame.
     NoBundle,
+    /// Not searched: the view gate puts the bundle out of this frame (see `status.gate`).
+    OutOfView,
     /// OpenCV found no pose.
     PnpFailed,
     /// RMS reprojection error above `vision.max_reproj_rms_px`.
@@ -93,6 +96,8 @@ pub struct VisionStatus {
     pub detect_us: f64,
     /// Time in the PnP, covariance and transforms, µs (wall clock, for the log only).
     pub pnp_us: f64,
+    /// Why the view gate skipped the frame (`outcome == OutOfView`).
+    pub gate: Option<GateMiss>,
     /// Error text when the frame was unusable.
     pub error: Option<String>,
 }
@@ -137,6 +142,9 @@ pub struct VisionPipeline {
     track: Option<Track>,
     /// Scratch: every bundle corner projected with the last measured pose.
     predicted: Vec<[f64; 2]>,
+    /// The view gate and the platform estimate it tests against.
+    gate: ViewGate,
+    prior: Option<PlatformPrior>,
 }
 
 /// Where the bundle was at the last measurement.
@@ -179,7 +187,33 @@ impl VisionPipeline {
             height_px: params.camera.height_px,
             track: None,
             predicted: Vec::with_capacity(4 * params.vision.tag_ids.len()),
+            gate: ViewGate::new(params),
+            prior: None,
         })
+    }
+
+    /// The platform estimate for the view gate (`None`: every frame is searched). The shell
+    /// passes the estimator's newest estimate before each frame (`vision.gate_*`).
+    pub fn set_prior(&mut self, prior: Option<PlatformPrior>) {
+        self.prior = prior;
+    }
+
+    /// Why the view gate skips frame `frame_id` exposed at `t_exposure_s`, or `None` when it is
+    /// to be searched: always with the gate off, without a prior or a vehicle pose, and while
+    /// the bundle is tracked (a crop is due, [`Self::roi_for`]). [`Self::detect`] makes the
+    /// same call first; a lockstep simulator may ask before rendering the frame.
+    pub fn gate_miss(
+        &self,
+        frame_id: u64,
+        t_exposure_s: f64,
+        poses: &PoseHistory,
+    ) -> Option<GateMiss> {
+        if !self.gate.enabled() || self.roi_for(frame_id).is_some() {
+            return None;
+        }
+        let prior = self.prior.as_ref()?;
+        let vehicle = poses.at(t_exposure_s).ok()?;
+        self.gate.check(prior, &vehicle, t_exposure_s)
     }
 
     /// Forgets the last measurement: the next frame is searched in full (e.g. after a source
@@ -375,6 +409,7 @@ impl VisionPipeline {
             tilt_rad: f64::NAN,
             detect_us: 0.0,
             pnp_us: 0.0,
+            gate: None,
             error: None,
         };
         let done = |status: VisionStatus| VisionOutput {
@@ -382,6 +417,11 @@ impl VisionPipeline {
             fix: None,
             status,
         };
+        if let Some(miss) = self.gate_miss(frame.frame_id, frame.t_exposure_s, poses) {
+            status.outcome = VisionOutcome::OutOfView;
+            status.gate = Some(miss);
+            return done(status);
+        }
         let roi = self.roi_for(frame.frame_id);
         let mut searched = self.search(frame, roi);
         if let Ok(c) = searched {

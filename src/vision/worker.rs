@@ -9,6 +9,7 @@
 
 use super::error::VisionError;
 use super::frame::Frame;
+use super::gate::PlatformPrior;
 use super::history::{PoseHistory, VehiclePose};
 use super::pipeline::{VisionOutput, VisionPipeline};
 use super::source::{Clock, FrameSource, SourceError};
@@ -162,6 +163,7 @@ struct Counters {
 pub struct VisionWorker {
     events: Receiver<VisionEvent>,
     poses: Arc<Mutex<PoseHistory>>,
+    prior: Arc<Mutex<Option<PlatformPrior>>>,
     mailbox: Arc<Mailbox>,
     stop: Arc<AtomicBool>,
     counters: Arc<Counters>,
@@ -195,17 +197,19 @@ impl VisionWorker {
             params.vision.pose_history_len,
             params.vision.max_pose_gap_s,
         )));
+        let prior: Arc<Mutex<Option<PlatformPrior>>> = Arc::new(Mutex::new(None));
         let (tx, rx) = sync_channel(EVENT_CHANNEL_CAPACITY);
         let stall = Duration::from_secs_f64(cam.stall_timeout_s);
 
         let (init_tx, init_rx) = sync_channel::<Result<(), VisionError>>(1);
         let det = {
-            let (params, mailbox, stop, counters, poses, tx, clock) = (
+            let (params, mailbox, stop, counters, poses, prior, tx, clock) = (
                 params.clone(),
                 mailbox.clone(),
                 stop.clone(),
                 counters.clone(),
                 poses.clone(),
+                prior.clone(),
                 tx.clone(),
                 clock.clone(),
             );
@@ -230,6 +234,8 @@ impl VisionWorker {
                         match mailbox.take_latest(stall) {
                             Ok(frame) => {
                                 local.copy_from(&poses.lock().unwrap_or_else(|p| p.into_inner()));
+                                pipeline
+                                    .set_prior(*prior.lock().unwrap_or_else(|p| p.into_inner()));
                                 let out = pipeline.detect(clock(), &frame, &local);
                                 mailbox.recycle(frame);
                                 counters.processed.fetch_add(1, Ordering::Relaxed);
@@ -288,6 +294,7 @@ impl VisionWorker {
         Ok(Self {
             events: rx,
             poses,
+            prior,
             mailbox,
             stop,
             counters,
@@ -301,6 +308,12 @@ impl VisionWorker {
             .lock()
             .unwrap_or_else(|p| p.into_inner())
             .push(pose);
+    }
+
+    /// Sets the platform estimate for the view gate of the next frames (control side, once a
+    /// tick; `None`: every frame is searched).
+    pub fn push_prior(&self, prior: Option<PlatformPrior>) {
+        *self.prior.lock().unwrap_or_else(|p| p.into_inner()) = prior;
     }
 
     /// The next event, if one is ready.

@@ -67,6 +67,16 @@ pub struct TagCornersPx {
     /// Whether all 4 corners (and so, the plate being planar, the whole black square) lie in
     /// the image.
     pub fully_in_image: bool,
+    /// Whether the camera is behind the plate (platform x < 0), on the side of the tag's face:
+    /// from the front the plate hides it.
+    pub facing_camera: bool,
+}
+
+impl TagCornersPx {
+    /// In the image and facing the camera: the whole tag is seen.
+    pub fn visible(&self) -> bool {
+        self.fully_in_image && self.facing_camera
+    }
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -221,6 +231,8 @@ impl Renderer {
         platform: &PlatformPose,
         scene: &SceneGeometry,
     ) -> Vec<TagCornersPx> {
+        let c_ned_m = self.model.camera_pose(body).c_ned_m;
+        let facing_camera = platform.to_platform(&c_ned_m).x < 0.0;
         scene
             .tags
             .iter()
@@ -241,6 +253,7 @@ impl Renderer {
                     id: t.id,
                     corners_px: ok.then_some(px),
                     fully_in_image: ok && inside,
+                    facing_camera,
                 }
             })
             .collect()
@@ -296,6 +309,14 @@ impl Renderer {
         };
         self.frame_index += 1;
         Ok(info)
+    }
+
+    /// Skips one frame without rendering it: the random stream and the frame index advance as
+    /// [`Self::render`] would advance them, so the frames rendered afterwards are the same
+    /// pixels as when every frame is rendered (a lockstep runner skips frames nobody searches).
+    pub fn skip(&mut self) {
+        let _frame_seed: u32 = self.rng.random();
+        self.frame_index += 1;
     }
 
     fn frame_geom(

@@ -289,4 +289,9 @@ impl PlatformPose {
     pub fn to_ned(&self, p_platform_m: &Vector3<f64>) -> Vector3<f64> {
         self.p_ned_m + self.q_ned_platform() * p_platform_m
     }
+
+    /// NED point → platform frame (inverse of [`Self::to_ned`]).
+    pub fn to_platform(&self, p_ned_m: &Vector3<f64>) -> Vector3<f64> {
+        self.q_ned_platform().inverse() * (p_ned_m - self.p_ned_m)
+    }
 }
