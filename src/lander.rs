@@ -240,6 +240,25 @@ impl Lander {
         }
     }
 
+    /// Before the flight (the shells' OFFBOARD handshake): fuses the ground vehicle's GPS fixes
+    /// among `measurements` (oldest first) so that the platform estimate is ready at take-off,
+    /// and removes them; vision measurements stay for the flight's first [`Self::update`] (the
+    /// time since the first detection counts from a detection in flight). The outcomes are in
+    /// [`Self::last_outcomes`].
+    pub fn observe_gps(&mut self, now_s: f64, measurements: &mut Vec<PlatformMeasurement>) {
+        self.outcomes.clear();
+        measurements.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+        for m in measurements
+            .iter()
+            .filter(|m| m.source == MeasurementSource::Gps)
+            .take(OUTCOMES_CAPACITY)
+        {
+            let out = self.ekf.update(now_s, m);
+            self.outcomes.push((*m, out));
+        }
+        measurements.retain(|m| m.source != MeasurementSource::Gps);
+    }
+
     /// One tick at `now_s`.
     pub fn update(&mut self, now_s: f64, input: &LanderInput<'_>) -> LanderOutput {
         if let Some(v) = input.vehicle {
@@ -544,6 +563,38 @@ mod tests {
         t: f64,
         states: Vec<FlightState>,
         modes: Vec<PlanMode>,
+    }
+
+    #[test]
+    fn given_fixes_before_the_flight_when_observed_then_gps_is_fused_and_vision_waits() {
+        // Given a GPS fix and a vision measurement queued during the handshake
+        let params = Params::from_toml_str(Params::default_file_text(), "default.toml").unwrap();
+        let mut lander = Lander::new(&params).unwrap();
+        let m = |t_s: f64, source| PlatformMeasurement {
+            t_s,
+            source,
+            p_ne_m: Vector2::new(4.0, 1.0),
+            heading_rad: Some(0.0),
+            cov_p_m2: Matrix2::identity() * 0.09,
+            var_heading_rad2: 0.01,
+        };
+        let mut pending = vec![
+            m(0.6, MeasurementSource::Vision),
+            m(0.5, MeasurementSource::Gps),
+        ];
+        // When the lander observes them before the flight
+        lander.observe_gps(0.7, &mut pending);
+        // Then the estimate exists (from the GPS), the vision measurement is still queued, and
+        // no detection is counted yet
+        assert!(lander.ekf().estimate_at(0.7).is_some());
+        assert_eq!(pending.len(), 1);
+        assert_eq!(pending[0].source, MeasurementSource::Vision);
+        assert_eq!(lander.first_detection_s(), None);
+        assert_eq!(lander.last_outcomes().len(), 1);
+        assert!(matches!(
+            lander.last_outcomes()[0].1,
+            UpdateOutcome::Initialized
+        ));
     }
 
     /// Flies `params` on a point mass with GPS-like (2 Hz) and vision-like (30 Hz, within

@@ -476,6 +476,9 @@ pub struct VisionParams {
     /// that cannot show the bundle are skipped (outcome `out_of_view`), which saves the
     /// full-frame search while the platform is behind, beside or far from the camera.
     pub gate_enable: bool,
+    /// View gate: search only the crop where the estimate (widened as for the gate) puts the
+    /// bundle (pinhole cameras; ignored with distortion).
+    pub gate_crop: bool,
     /// View gate: uncertainty multiplier (k sigma) on position and heading.
     pub gate_sigmas: f64,
     /// View gate: floor of the platform position 1-sigma used by the gate, m (covers an

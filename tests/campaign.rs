@@ -50,15 +50,17 @@ fn same_seed_gives_the_same_run_twice() {
 
 #[test]
 fn view_gate_skips_frames_without_changing_the_flight() {
-    // Given the moving scenario flown with the view gate on, and again with it off
+    // Given the moving scenario flown with the view gate on (whole frames), and with it off
     let opts = short_options(9.0);
-    let mut pipe = VisionPipeline::new(&opts.params).expect("pipeline");
-    let gated = run_one(&opts, 5, &mut pipe).expect("gated run");
+    let mut whole = opts.clone();
+    whole.params.vision.gate_crop = false;
+    let mut pipe = VisionPipeline::new(&whole.params).expect("pipeline");
+    let gated = run_one(&whole, 5, &mut pipe).expect("gated run");
     let mut off = opts.clone();
     off.params.vision.gate_enable = false;
     let mut pipe_off = VisionPipeline::new(&off.params).expect("pipeline");
     let full = run_one(&off, 5, &mut pipe_off).expect("ungated run");
-    // Then the gate skipped frames (the platform starts behind the camera's plate side)...
+    // Then the gate skipped frames (the vehicle starts ahead of the plate)...
     assert!(
         gated.frames_out_of_view > 20,
         "frames skipped: {}",
@@ -74,6 +76,19 @@ fn view_gate_skips_frames_without_changing_the_flight() {
     );
     assert_eq!(gated.detections, full.detections);
     assert_eq!(gated.setpoint_hash, full.setpoint_hash);
+
+    // Given the gate's crops too (the default): libapriltag's corners in a crop differ from the
+    // full frame's by up to ~0.25 px, so the flight is not bit-identical, but
+    let mut pipe_crop = VisionPipeline::new(&opts.params).expect("pipeline");
+    let cropped = run_one(&opts, 5, &mut pipe_crop).expect("cropped run");
+    // then no visible frame is skipped and the first detection is the same frame
+    assert!(
+        !cropped.visible_frame_outcomes.contains_key("out_of_view"),
+        "{:?}",
+        cropped.visible_frame_outcomes
+    );
+    assert_eq!(cropped.first_detection_s, full.first_detection_s);
+    assert!(cropped.detections + 3 >= full.detections, "{cropped:?}");
 }
 
 #[test]

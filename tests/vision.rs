@@ -910,6 +910,51 @@ fn given_a_crop_without_the_tags_or_cutting_one_when_detected_then_the_full_fram
 }
 
 #[test]
+fn given_a_gate_crop_when_detected_then_only_the_crop_is_searched_unless_a_tag_is_cut() {
+    let params = params();
+    let frames = render_shots(&params, &shots(&[("b", Shot::behind(1.5))]), 2.0, None).unwrap();
+    let f = &frames[0];
+    let mut det = TagDetector::new(&params.camera, &params.vision).unwrap();
+    let full = observations(det.detect(&f.frame).unwrap().0);
+    assert_eq!(full.len(), 2);
+    let (u0, v0, u1, v1) = full.iter().flat_map(|t| t.1.iter()).fold(
+        (
+            f64::INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NEG_INFINITY,
+        ),
+        |(a, b, c, d), p| (a.min(p[0]), b.min(p[1]), c.max(p[0]), d.max(p[1])),
+    );
+    // A crop around both tags: both found there, no full frame.
+    let around = PixelRect::covering(u0 - 40.0, v0 - 40.0, u1 + 40.0, v1 + 40.0, 640, 480).unwrap();
+    let (tags, counts) = det.detect_in_only(&f.frame, around).unwrap();
+    assert_eq!(observations(tags).len(), 2);
+    assert!(counts.gate_crop && !counts.full_frame, "{counts:?}");
+    // A crop away from the tags: the miss is final (the gate says the bundle is not elsewhere).
+    let away = PixelRect {
+        x0: 0,
+        y0: 0,
+        width: 96,
+        height: 96,
+    };
+    let (tags, counts) = det.detect_in_only(&f.frame, away).unwrap();
+    assert!(tags.is_empty());
+    assert!(counts.gate_crop && !counts.full_frame, "{counts:?}");
+    // A crop through the middle of the big tag: it may be cut, the full frame is searched.
+    let big = full.iter().find(|t| t.0 == 0).unwrap().1;
+    let (u_mid, v_mid) = (
+        big.iter().map(|p| p[0]).sum::<f64>() / 4.0,
+        big.iter().map(|p| p[1]).sum::<f64>() / 4.0,
+    );
+    let through =
+        PixelRect::covering(u_mid, v_mid - 200.0, u_mid + 200.0, v_mid + 200.0, 640, 480).unwrap();
+    let (tags, counts) = det.detect_in_only(&f.frame, through).unwrap();
+    assert_eq!(observations(tags), full);
+    assert!(counts.full_frame, "{counts:?}");
+}
+
+#[test]
 fn given_empty_outside_or_whole_image_rois_when_detected_then_full_frame_without_panic() {
     let params = params();
     let frames = render_shots(&params, &shots(&[("b", Shot::behind(2.0))]), 2.0, None).unwrap();

@@ -404,6 +404,10 @@ impl Shell {
             Phase::Handshake => {
                 let sp = self.idle_setpoint();
                 self.send(&sp).await;
+                // The platform estimate follows the ground vehicle's GPS before the flight.
+                self.lander.observe_gps(now, &mut self.pending);
+                self.log_outcomes(now);
+                self.push_prior(now);
                 if let Some(cmd) = self.handshake.update(now) {
                     let msg = match cmd {
                         HandshakeCommand::SetOffboard => link::set_px4_mode(self.ap_sysid, 6, 0, 0),
@@ -523,22 +527,8 @@ impl Shell {
         };
     }
 
-    async fn fly_tick(&mut self, now: f64, local: f64) {
-        self.poll_vision();
-        let vehicle = self.vehicle.state();
-        let measurements = std::mem::take(&mut self.pending);
-        let t_solve = Instant::now();
-        let out = self.lander.update(
-            now,
-            &LanderInput {
-                vehicle,
-                measurements: &measurements,
-                autopilot_landed: self.landed_on_ground,
-            },
-        );
-        let solve_us = t_solve.elapsed().as_secs_f64() * 1e6;
-        self.pending = measurements;
-        self.pending.clear();
+    /// Gives the vision worker's view gate the newest platform estimate.
+    fn push_prior(&self, now: f64) {
         if let Some(w) = self.vision.as_ref() {
             w.push_prior(
                 self.lander
@@ -547,7 +537,10 @@ impl Shell {
                     .map(|e| PlatformPrior::from_estimate(&e)),
             );
         }
-        // Log what the core did.
+    }
+
+    /// Logs the core's measurement outcomes of the last fusion.
+    fn log_outcomes(&mut self, now: f64) {
         for (m, o) in self.lander.last_outcomes().to_vec() {
             let (outcome, nis) = match o {
                 UpdateOutcome::Accepted { nis } => ("accepted", Some(nis)),
@@ -573,6 +566,26 @@ impl Shell {
                 },
             );
         }
+    }
+
+    async fn fly_tick(&mut self, now: f64, local: f64) {
+        self.poll_vision();
+        let vehicle = self.vehicle.state();
+        let measurements = std::mem::take(&mut self.pending);
+        let t_solve = Instant::now();
+        let out = self.lander.update(
+            now,
+            &LanderInput {
+                vehicle,
+                measurements: &measurements,
+                autopilot_landed: self.landed_on_ground,
+            },
+        );
+        let solve_us = t_solve.elapsed().as_secs_f64() * 1e6;
+        self.pending = measurements;
+        self.pending.clear();
+        self.push_prior(now);
+        self.log_outcomes(now);
         if let Some(tr) = out.transition {
             let text = format!("{:.3} s: {} -> {}: {}", tr.t_s, tr.from, tr.to, tr.reason);
             tracing::info!("{text}");

@@ -598,6 +598,8 @@ impl App {
             Phase::Handshake => {
                 let sp = self.idle_setpoint(now);
                 self.send_setpoint(out, now, &sp);
+                // As fly.rs: the platform estimate follows the GPS before the flight.
+                self.lander.observe_gps(now, &mut self.pending);
                 if let Some(cmd) = self.handshake.update(now) {
                     let msg = match cmd {
                         HandshakeCommand::SetOffboard => link::set_px4_mode(ap, 6, 0, 0),

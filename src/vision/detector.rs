@@ -122,6 +122,9 @@ pub struct DetectCounts {
     /// The full frame was searched (no crop, or the crop gave no usable bundle tag). The other
     /// counts are those of the search whose tags were returned.
     pub full_frame: bool,
+    /// The crop came from the view gate (the platform estimate): a miss there is final, the
+    /// full frame is searched only when a tag may be cut by the crop's edge.
+    pub gate_crop: bool,
 }
 
 /// libapriltag detector configured from the params, with its image buffer.
@@ -265,6 +268,26 @@ impl TagDetector {
         frame: &Frame,
         roi: Option<PixelRect>,
     ) -> Result<(&[TagObservation], DetectCounts), VisionError> {
+        self.search_crop(frame, roi, false)
+    }
+
+    /// As [`Self::detect_in`], but a crop that gives no bundle tag is the answer: the bundle
+    /// cannot be elsewhere (the view gate's crop). The full frame is still searched when a tag
+    /// found may be cut by the crop's edge, or without a usable crop.
+    pub fn detect_in_only(
+        &mut self,
+        frame: &Frame,
+        roi: PixelRect,
+    ) -> Result<(&[TagObservation], DetectCounts), VisionError> {
+        self.search_crop(frame, Some(roi), true)
+    }
+
+    fn search_crop(
+        &mut self,
+        frame: &Frame,
+        roi: Option<PixelRect>,
+        only: bool,
+    ) -> Result<(&[TagObservation], DetectCounts), VisionError> {
         frame.check(self.width_px, self.height_px)?;
         let crop = roi.and_then(|r| self.aligned_roi(&r));
         let mut roi_cut = false;
@@ -288,7 +311,8 @@ impl TagDetector {
                 self.run(Some(rect), &mut counts);
                 self.detector.set_decimation(self.decimation);
             }
-            if !self.kept.is_empty() && !counts.roi_cut {
+            counts.gate_crop = only;
+            if (!self.kept.is_empty() || only) && !counts.roi_cut {
                 return Ok((&self.kept, counts));
             }
             roi_cut = counts.roi_cut;
@@ -308,6 +332,7 @@ impl TagDetector {
         counts.roi = crop;
         counts.roi_cut = roi_cut;
         counts.full_frame = true;
+        counts.gate_crop = only && crop.is_some();
         Ok((&self.kept, counts))
     }
 

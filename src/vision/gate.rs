@@ -22,6 +22,11 @@
 //!    outside the image's half fields of view (pinhole, from the principal point to each edge)
 //!    by more than `asin(r / |b|)` (any `|b| ≤ r` passes; behind the camera the angles exceed
 //!    90°).
+//!
+//! When the frame is searched and `vision.gate_crop` is on (pinhole camera, no distortion),
+//! the same angular box, `±asin(r / |b|)` around B's direction, gives the crop where the bundle
+//! can be (plus 8 px): the detector searches only there, and the full frame only when a tag
+//! found may be cut by the crop's edge.
 
 use super::history::VehiclePose;
 use super::pipeline::CameraExtrinsic;
@@ -73,10 +78,25 @@ pub enum GateMiss {
     OutsideImage,
 }
 
+/// What the gate says of one frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum GateVerdict {
+    /// The bundle cannot be in the frame.
+    Skip(GateMiss),
+    /// Search the frame; with `crop_px` (`[u_min, v_min, u_max, v_max]`, OpenCV px, unclamped)
+    /// only that box can hold the bundle (`vision.gate_crop`, pinhole camera); `None`: the
+    /// whole frame.
+    Search {
+        /// Where the bundle can be.
+        crop_px: Option<[f64; 4]>,
+    },
+}
+
 /// The view gate (see the module documentation). Pure: no clock, no state but the geometry.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ViewGate {
     enabled: bool,
+    crop: bool,
     k: f64,
     min_sigma_pos_m: f64,
     min_sigma_heading_rad: f64,
@@ -89,7 +109,15 @@ pub struct ViewGate {
     extrinsic: CameraExtrinsic,
     /// Angles from the optical axis to the image edges: left, right, top, bottom, rad.
     half_fov_rad: [f64; 4],
+    fx: f64,
+    fy: f64,
+    cx: f64,
+    cy: f64,
 }
+
+/// Pixels added on each side of the gate's crop (the quad fit and the threshold tiles want a
+/// little context around a tag's border).
+const CROP_EDGE_PX: f64 = 8.0;
 
 impl ViewGate {
     /// The gate of `params.vision` for the bundle of `params.vision.tag_*` seen by
@@ -115,6 +143,7 @@ impl ViewGate {
         let s_max = v.tag_sizes_m.iter().copied().fold(0.0, f64::max);
         Self {
             enabled: v.gate_enable,
+            crop: v.gate_crop && c.distortion.iter().all(|&d| d == 0.0),
             k: v.gate_sigmas,
             min_sigma_pos_m: v.gate_min_sigma_pos_m,
             min_sigma_heading_rad: v.gate_min_sigma_heading_rad,
@@ -129,6 +158,10 @@ impl ViewGate {
                 ((c.cy_px + 0.5) / c.fy_px).atan(),
                 ((f64::from(c.height_px) - 0.5 - c.cy_px) / c.fy_px).atan(),
             ],
+            fx: c.fx_px,
+            fy: c.fy_px,
+            cx: c.cx_px,
+            cy: c.cy_px,
         }
     }
 
@@ -150,6 +183,16 @@ impl ViewGate {
         vehicle: &VehiclePose,
         t_s: f64,
     ) -> Option<GateMiss> {
+        match self.decide(prior, vehicle, t_s) {
+            GateVerdict::Skip(m) => Some(m),
+            GateVerdict::Search { .. } => None,
+        }
+    }
+
+    /// The verdict on a frame exposed at `t_s` by the camera of `vehicle`: skip it, or search
+    /// it (in the crop where the bundle can be, when the gate crops).
+    pub fn decide(&self, prior: &PlatformPrior, vehicle: &VehiclePose, t_s: f64) -> GateVerdict {
+        let full = GateVerdict::Search { crop_px: None };
         let k = self.k;
         let sp = prior.sigma_pos_m.max(self.min_sigma_pos_m);
         let sh = prior.sigma_heading_rad.max(self.min_sigma_heading_rad);
@@ -170,14 +213,14 @@ impl ViewGate {
         let x_c = cos_h * d.x + sin_h * d.y;
         let y_c = -sin_h * d.x + cos_h * d.y;
         if x_c > k * (sp + sh * y_c.abs()) {
-            return Some(GateMiss::FacingAway);
+            return GateVerdict::Skip(GateMiss::FacingAway);
         }
         // 2. Range.
         let b_off = rot(&self.b_plat_m);
         let b = p + b_off;
         let range = (b - c).norm();
         if range - k * sp - self.radius_m > self.max_range_m {
-            return Some(GateMiss::OutOfRange);
+            return GateVerdict::Skip(GateMiss::OutOfRange);
         }
         // 3. Image.
         let r_ned_cam = r_ned_frd * self.extrinsic.r_frd_cam;
@@ -185,7 +228,7 @@ impl ViewGate {
         let r = k * sp + self.radius_m + k * sh * b_off.norm();
         let dist = bc.norm();
         if dist <= r {
-            return None;
+            return full;
         }
         let margin = (r / dist).asin();
         let (ax, ay) = (bc.x.atan2(bc.z), bc.y.atan2(bc.z));
@@ -193,7 +236,23 @@ impl ViewGate {
             && ax <= self.half_fov_rad[1] + margin
             && ay >= -self.half_fov_rad[2] - margin
             && ay <= self.half_fov_rad[3] + margin;
-        (!inside).then_some(GateMiss::OutsideImage)
+        if !inside {
+            return GateVerdict::Skip(GateMiss::OutsideImage);
+        }
+        // The angular box, in pixels when it stays well in front of the camera.
+        let lim = 70f64.to_radians();
+        if !self.crop || ax.abs() + margin > lim || ay.abs() + margin > lim {
+            return full;
+        }
+        let e = CROP_EDGE_PX;
+        GateVerdict::Search {
+            crop_px: Some([
+                self.fx * (ax - margin).tan() + self.cx - e,
+                self.fy * (ay - margin).tan() + self.cy - e,
+                self.fx * (ax + margin).tan() + self.cx + e,
+                self.fy * (ay + margin).tan() + self.cy + e,
+            ]),
+        }
     }
 }
 

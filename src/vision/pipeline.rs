@@ -5,7 +5,7 @@
 use super::detector::{DetectCounts, PixelRect, TagDetector, TagObservation};
 use super::error::VisionError;
 use super::frame::Frame;
-use super::gate::{GateMiss, PlatformPrior, ViewGate};
+use super::gate::{GateMiss, GateVerdict, PlatformPrior, ViewGate};
 use super::history::{PoseHistory, VehiclePose};
 use super::pnp::{BundlePnp, CameraPose};
 use crate::estimation::{wrap_pi, MeasurementSource, PlatformMeasurement};
@@ -208,12 +208,25 @@ impl VisionPipeline {
         t_exposure_s: f64,
         poses: &PoseHistory,
     ) -> Option<GateMiss> {
+        match self.gate_verdict(frame_id, t_exposure_s, poses) {
+            Some(GateVerdict::Skip(m)) => Some(m),
+            _ => None,
+        }
+    }
+
+    /// The gate's verdict, `None` when it does not apply (see [`Self::gate_miss`]).
+    fn gate_verdict(
+        &self,
+        frame_id: u64,
+        t_exposure_s: f64,
+        poses: &PoseHistory,
+    ) -> Option<GateVerdict> {
         if !self.gate.enabled() || self.roi_for(frame_id).is_some() {
             return None;
         }
         let prior = self.prior.as_ref()?;
         let vehicle = poses.at(t_exposure_s).ok()?;
-        self.gate.check(prior, &vehicle, t_exposure_s)
+        Some(self.gate.decide(prior, &vehicle, t_exposure_s))
     }
 
     /// Forgets the last measurement: the next frame is searched in full (e.g. after a source
@@ -374,6 +387,14 @@ impl VisionPipeline {
         Ok(counts)
     }
 
+    /// Detects the bundle tags in the crop `rect` only (the view gate's), into `used`.
+    fn search_only(&mut self, frame: &Frame, rect: PixelRect) -> Result<DetectCounts, VisionError> {
+        let (tags, counts) = self.detector.detect_in_only(frame, rect)?;
+        self.used.clear();
+        self.used.extend_from_slice(tags);
+        Ok(counts)
+    }
+
     /// The camera mount.
     pub fn extrinsic(&self) -> &CameraExtrinsic {
         &self.extrinsic
@@ -417,15 +438,24 @@ impl VisionPipeline {
             fix: None,
             status,
         };
-        if let Some(miss) = self.gate_miss(frame.frame_id, frame.t_exposure_s, poses) {
-            status.outcome = VisionOutcome::OutOfView;
-            status.gate = Some(miss);
-            return done(status);
-        }
+        let gate_crop = match self.gate_verdict(frame.frame_id, frame.t_exposure_s, poses) {
+            Some(GateVerdict::Skip(miss)) => {
+                status.outcome = VisionOutcome::OutOfView;
+                status.gate = Some(miss);
+                return done(status);
+            }
+            Some(GateVerdict::Search { crop_px: Some(b) }) => {
+                PixelRect::covering(b[0], b[1], b[2], b[3], self.width_px, self.height_px)
+            }
+            _ => None,
+        };
         let roi = self.roi_for(frame.frame_id);
-        let mut searched = self.search(frame, roi);
+        let mut searched = match gate_crop {
+            Some(rect) => self.search_only(frame, rect),
+            None => self.search(frame, roi),
+        };
         if let Ok(c) = searched {
-            if let Some(rect) = c.roi.filter(|_| !c.full_frame) {
+            if let Some(rect) = c.roi.filter(|_| !c.full_frame && !c.gate_crop) {
                 if !self.crop_covers_track(&rect) {
                     searched = self.search(frame, None).map(|full| DetectCounts {
                         roi: Some(rect),
