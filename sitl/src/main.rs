@@ -90,7 +90,8 @@ struct Cli {
     #[arg(long)]
     no_camera: bool,
     /// Camera model (TOML: width_px, height_px, fps_hz, fx_px, ..., see sitl/README.md);
-    /// default 640 x 480 at 30 fps, fx = fy = 460 px, pitched down 20 degrees.
+    /// default: the scenario's `[camera]`, else 640 x 480 at 30 fps, fx = fy = 460 px,
+    /// pitched down 20 degrees.
     #[arg(long)]
     camera_config: Option<PathBuf>,
     /// Where the ground vehicle's MAVLink (HEARTBEAT, GLOBAL_POSITION_INT) goes.
@@ -185,6 +186,7 @@ fn run(cli: &Cli) -> Result<ExitCode, RunError> {
     if let Some(t) = cli.time_limit_s {
         scenario.limits.time_limit_s = t;
     }
+    let scenario_camera = scenario.camera.clone();
     let mut world = World::new(&scenario, cli.seed)?;
     let origin = world.geodetic_origin();
 
@@ -229,7 +231,10 @@ fn run(cli: &Cli) -> Result<ExitCode, RunError> {
     let mut camera = if cli.no_camera {
         None
     } else {
-        let cfg = camera::load_config(cli.camera_config.as_deref())?;
+        let cfg = match (&cli.camera_config, &scenario_camera) {
+            (None, Some(c)) => c.clone(),
+            (path, _) => camera::load_config(path.as_deref())?,
+        };
         Some(camera::CameraShell::start(
             loopback(cli.camera_port),
             &cfg,

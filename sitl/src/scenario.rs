@@ -48,6 +48,10 @@ pub struct Scenario {
     pub wind: WindConfig,
     /// Ground-vehicle GPS.
     pub gps: GpsConfig,
+    /// The quad's camera (`[camera]`, the keys of a `--camera-config` file); absent: the
+    /// default camera. A `--camera-config` file given to the simulator replaces it.
+    #[serde(default)]
+    pub camera: Option<crate::camera::CameraConfig>,
 }
 
 /// Integration settings.
@@ -377,6 +381,24 @@ impl Scenario {
 
     /// Checks every value against its range and the cross-key rules.
     pub fn validate(&self) -> Result<(), InvalidValue> {
+        if let Some(cam) = &self.camera {
+            cam.validate().map_err(|e| match e {
+                crate::camera::CameraError::Invalid {
+                    key,
+                    value,
+                    expected,
+                } => InvalidValue {
+                    key: format!("camera.{key}"),
+                    value,
+                    allowed: expected,
+                },
+                other => InvalidValue {
+                    key: "camera".into(),
+                    value: String::new(),
+                    allowed: other.to_string(),
+                },
+            })?;
+        }
         let s = &self.sim;
         check("sim.max_substep_s", s.max_substep_s, O(0.0), C(1.0 / 500.0))?;
 

@@ -174,7 +174,65 @@ pub fn load_options(
     let scen = dynland_sitl::Scenario::load(&path)
         .map_err(|e| CampaignError::Config(format!("{}: {e}", path.display())))?;
     let variant = variant.unwrap_or(params.control.variant);
-    Ok(RunOptions::new(params, scen, variant))
+    let opts = RunOptions::new(params, scen, variant);
+    camera_matches(&opts.params.camera, &opts.camera).map_err(|e| {
+        CampaignError::Config(format!(
+            "{}: {e} (the app's camera calibration must match the simulated camera of {})",
+            params_file.display(),
+            path.display()
+        ))
+    })?;
+    Ok(opts)
+}
+
+/// Whether the app's camera calibration (`params.camera`) is the simulated camera: the first
+/// key that differs, with both values, otherwise.
+pub fn camera_matches(
+    app: &crate::params::CameraParams,
+    sim: &dynland_sitl::camera::CameraConfig,
+) -> Result<(), String> {
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * (1.0 + a.abs().max(b.abs()));
+    let pairs: [(&str, f64, f64); 7] = [
+        ("width_px", f64::from(app.width_px), f64::from(sim.width_px)),
+        (
+            "height_px",
+            f64::from(app.height_px),
+            f64::from(sim.height_px),
+        ),
+        ("fx_px", app.fx_px, sim.fx_px),
+        ("fy_px", app.fy_px, sim.fy_px),
+        ("cx_px", app.cx_px, sim.cx_px),
+        ("cy_px", app.cy_px, sim.cy_px),
+        (
+            "mount_pitch_down_deg",
+            app.mount_pitch_down_rad.to_degrees(),
+            sim.mount_pitch_down_deg,
+        ),
+    ];
+    for (key, a, b) in pairs {
+        if !close(a, b) {
+            return Err(format!(
+                "camera.{key} = {a} but the simulated camera has {b}"
+            ));
+        }
+    }
+    for k in 0..3 {
+        if !close(app.mount_t_frd_m[k], sim.mount_t_frd_m[k]) {
+            return Err(format!(
+                "camera.mount_t_frd_m[{k}] = {} but the simulated camera has {}",
+                app.mount_t_frd_m[k], sim.mount_t_frd_m[k]
+            ));
+        }
+    }
+    for k in 0..5 {
+        if !close(app.distortion[k], sim.distortion[k]) {
+            return Err(format!(
+                "camera.distortion[{k}] = {} but the simulated camera has {}",
+                app.distortion[k], sim.distortion[k]
+            ));
+        }
+    }
+    Ok(())
 }
 
 fn error_result(seed: u64, opts: &RunOptions, message: String) -> RunResult {

@@ -123,13 +123,14 @@ impl TraceRow {
 }
 
 impl RunOptions {
-    /// Options with the renderer's default camera, 20 ms vision latency, 1 s linger.
+    /// Options with the scenario's camera (the renderer's default without a `[camera]`), 20 ms
+    /// vision latency, 1 s linger.
     pub fn new(params: Params, scenario: Scenario, variant: ControllerVariant) -> Self {
         Self {
+            camera: scenario.camera.clone().unwrap_or_default(),
             params,
             scenario,
             variant,
-            camera: CameraConfig::default(),
             vision_latency_s: 0.02,
             linger_s: 1.0,
             trace: false,
