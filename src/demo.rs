@@ -86,6 +86,22 @@ fn free_tcp_port() -> Result<u16, DemoError> {
         .map_err(|e| DemoError::Sim(format!("no free TCP port: {e}")))
 }
 
+/// The params file for a scenario when none is given: `params/<name>.toml` for a bundled
+/// scenario name (or a scenario file `params/scenarios/<name>.toml`) when that file exists
+/// (the truck has its own tuning and camera), else `params/default.toml`.
+pub fn default_params_for(scenario: &str) -> PathBuf {
+    let stem = std::path::Path::new(scenario)
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or(scenario);
+    let own = PathBuf::from(format!("params/{stem}.toml"));
+    if stem != "default" && own.is_file() {
+        own
+    } else {
+        PathBuf::from("params/default.toml")
+    }
+}
+
 /// Resolves `static`/`moving`/`truck` to the bundled scenario files.
 pub fn scenario_path(name: &str) -> PathBuf {
     match name {
@@ -156,6 +172,17 @@ pub async fn run(opts: DemoOptions) -> Result<DemoOutcome, DemoError> {
         // The paper's experiments start hovering at this height; Stand By takes the quad there.
         params.fsm.takeoff_height_m = h;
     }
+    let sim_camera = dynland_sitl::Scenario::load(&scenario)
+        .map_err(|e| DemoError::Config(e.to_string()))?
+        .camera
+        .unwrap_or_default();
+    crate::campaign::camera_matches(&params.camera, &sim_camera).map_err(|e| {
+        DemoError::Config(format!(
+            "{}: {e} (the app's camera calibration must match the simulated camera of {})",
+            opts.params_file.display(),
+            scenario.display()
+        ))
+    })?;
     let variant = opts.variant.unwrap_or(params.control.variant);
     let app_port = free_udp_port()?;
     let cam_port = free_tcp_port()?;

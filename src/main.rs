@@ -62,9 +62,10 @@ enum Command {
         /// Scenario: static, moving, truck, or a scenario file.
         #[arg(long, default_value = "moving")]
         scenario: String,
-        /// Params file.
-        #[arg(long, default_value = "params/default.toml")]
-        params: PathBuf,
+        /// Params file (default: `params/<scenario>.toml` if it exists, e.g. the truck's, else
+        /// `params/default.toml`).
+        #[arg(long)]
+        params: Option<PathBuf>,
         /// Simulator seed.
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -357,7 +358,15 @@ fn main() -> ExitCode {
             out,
             time_limit_s,
             json,
-        }) => match run_demo(scenario, params, seed, controller, out, time_limit_s, json) {
+        }) => match run_demo(
+            scenario.clone(),
+            params.unwrap_or_else(|| dynland::demo::default_params_for(&scenario)),
+            seed,
+            controller,
+            out,
+            time_limit_s,
+            json,
+        ) {
             Ok(true) => ExitCode::SUCCESS,
             Ok(false) => ExitCode::from(1),
             Err(e) => {

@@ -209,7 +209,10 @@ pub struct PlannerParams {
     pub landing_height_above_deck_m: f64,
     /// Landing: final downward speed relative to the platform at the touchdown point, m/s.
     pub landing_descent_speed_mps: f64,
-    /// Landing: the target is predicted ahead by this expected compute latency, s.
+    /// Landing: the target is predicted this much beyond the plan's end, s. The plan starts at
+    /// the estimate's time and is sampled at the autopilot's time, so the compute latency needs
+    /// no offset: 0 meets the platform where it is when the plan ends (a positive value puts
+    /// the touchdown `latency_s` x the platform speed ahead of the touchdown point).
     pub latency_s: f64,
     /// Landing: below this UAV-target distance the objective switches to minimum time, m.
     pub min_time_switch_distance_m: f64,

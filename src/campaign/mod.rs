@@ -64,9 +64,10 @@ pub struct CampaignArgs {
     /// Scenario file, or `static`, `moving`, `truck`.
     #[arg(long, default_value = "params/scenarios/moving.toml")]
     pub scenario: String,
-    /// Params file.
-    #[arg(long, default_value = "params/default.toml")]
-    pub params: PathBuf,
+    /// Params file (default: `params/<scenario>.toml` if it exists, e.g. the truck's, else
+    /// `params/default.toml`).
+    #[arg(long)]
+    pub params: Option<PathBuf>,
     /// Number of runs (seeds `seed .. seed + runs`).
     #[arg(long, default_value_t = 10)]
     pub runs: u64,
@@ -341,11 +342,11 @@ fn print_summary(s: &stats::Summary, json: bool) -> Result<(), CampaignError> {
 }
 
 fn run_campaign(args: &CampaignArgs) -> Result<(), CampaignError> {
-    let opts = load_options(
-        &args.params,
-        &args.scenario,
-        args.controller.map(Into::into),
-    )?;
+    let params = args
+        .params
+        .clone()
+        .unwrap_or_else(|| crate::demo::default_params_for(&args.scenario));
+    let opts = load_options(&params, &args.scenario, args.controller.map(Into::into))?;
     let mut opts = opts;
     opts.trace = args.trace_dir.is_some();
     if let Some(s) = args.planner {

@@ -60,8 +60,10 @@
 //!
 //! # Landing prediction
 //! The paper predicts the tag "ahead by the compute latency". Here the touchdown point is
-//! predicted ahead by `latency_s` plus the planned duration N dt, so that x\[N\] meets the
-//! platform where it will be when the plan ends. This extends the paper. Every horizon tried is
+//! predicted ahead by the planned duration N dt (plus `latency_s`, 0 by default: the plan
+//! starts at the estimate's time and the lander samples it at the autopilot's time, so the
+//! compute time shifts nothing), so that x\[N\] meets the platform where it will be when the
+//! plan ends. This extends the paper. Every horizon tried is
 //! solved against the target predicted for itself, and the first horizon comes from the
 //! problem seen in a frame moving with the platform (see `Planner::plan_landing`).
 

@@ -739,3 +739,46 @@ fn given_random_problems_when_closed_form_shortcut_on_or_off_then_same_plans() {
     }
     assert!(used > 30, "closed form used on only {used} axes");
 }
+
+#[test]
+fn given_a_fast_platform_when_landing_planned_then_the_plan_ends_on_the_touchdown_point_at_its_end_time(
+) {
+    // Given the default params (latency_s = 0) and a platform at 5 m/s heading north, the
+    // vehicle 3 m behind and 1 m above the deck, matching its speed
+    let p = params();
+    assert_eq!(p.latency_s, 0.0);
+    let pf = PlatformState {
+        p_ne_m: Vector2::new(10.0, 0.0),
+        speed_mps: 5.0,
+        heading_rad: 0.0,
+        yaw_rate_radps: 0.0,
+    };
+    let mut planner = Planner::new(&p).expect("planner");
+    let uav = KinematicState {
+        p_ned_m: Vector3::new(7.0, 0.0, -1.4),
+        v_ned_mps: Vector3::new(5.0, 0.0, 0.0),
+        a_ned_mps2: Vector3::zeros(),
+    };
+    let t0 = 2.0;
+    let inp = PlanInput {
+        mode: PlanMode::Landing,
+        uav,
+        platform: pf,
+        deck_height_m: 0.4,
+    };
+    let out = planner.update(t0, &inp);
+    assert!(out.replanned, "{:?}", out.status);
+    let traj = out.trajectory.expect("plan");
+    // When the plan ends, the platform has moved 5 m/s x its duration
+    let end = traj.final_state().expect("end");
+    let p_end = pf.predict(traj.duration_s());
+    // Then the vehicle is landing_offset_behind_m behind the plate of *that* platform: no
+    // lead of latency x speed (0.05 s put it 25 cm forward at 5 m/s, into the plate)
+    let along = end.p_ned_m.x - p_end.p_ne_m.x;
+    assert!(
+        (along + p.landing_offset_behind_m).abs() < 1e-6,
+        "touchdown {along:.4} m along the heading, expected -{}",
+        p.landing_offset_behind_m
+    );
+    assert!((end.v_ned_mps.x - 5.0).abs() < 1e-6);
+}
