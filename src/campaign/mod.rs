@@ -244,6 +244,7 @@ fn error_result(seed: u64, opts: &RunOptions, message: String) -> RunResult {
         controller: opts.variant.to_string(),
         planner: opts.params.planner.strategy.to_string(),
         first_detection_s: None,
+        first_detection_range_m: None,
         landing_time_s: None,
         since_maneuver_start_s: None,
         touchdown_error_m: None,

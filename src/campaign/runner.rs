@@ -155,6 +155,10 @@ pub struct RunResult {
     pub planner: String,
     /// Exposure time of the first accepted tag detection (world / autopilot time), s.
     pub first_detection_s: Option<f64>,
+    /// Distance from the vehicle to P (base of the plate) at the first detection's exposure
+    /// (truth; diagnostics: the landing clock starts there), m.
+    #[serde(default)]
+    pub first_detection_range_m: Option<f64>,
     /// Touchdown (world truth) minus the first detection, s; landed runs only.
     pub landing_time_s: Option<f64>,
     /// Touchdown time since the ground vehicle's maneuver began, s.
@@ -838,6 +842,9 @@ pub fn run_one(
     let mut pending_detect_s: Option<f64> = None;
     let mut visible_pending = false;
     let mut pending_truth: Option<(Vector2<f64>, f64)> = None;
+    // Truth range vehicle - P at each exposure, until the app's first detection is known.
+    let mut pending_range_m = f64::NAN;
+    let mut measured_ranges: Vec<(f64, f64)> = Vec::new();
     let mut detections = 0u64;
     let mut frames = 0u64;
     let mut frames_out_of_view = 0u64;
@@ -968,6 +975,9 @@ pub fn run_one(
                 ]);
             }
             if let Some(m) = out.measurement {
+                if app.lander.first_detection_s().is_none() {
+                    measured_ranges.push((m.t_s, pending_range_m));
+                }
                 detections += 1;
                 app.pending.push(m);
             }
@@ -995,6 +1005,7 @@ pub fn run_one(
             visible_pending = visible;
             let pp = world.platform_pose();
             pending_truth = Some((pp.p_ned_m.xy(), pp.heading_rad));
+            pending_range_m = (world.quad_state().p_ned_m - pp.p_ned_m).norm();
             pending_detect_s = Some(now + opts.vision_latency_s);
         }
 
@@ -1067,6 +1078,12 @@ pub fn run_one(
 
     let sim_time_s = world.time_s();
     let first_detection_s = app.lander.first_detection_s();
+    let first_detection_range_m = first_detection_s.and_then(|t| {
+        measured_ranges
+            .iter()
+            .find(|(te, _)| (te - t).abs() < 1e-9)
+            .map(|(_, r)| *r)
+    });
     let (outcome, reason, touchdown) = match world.outcome() {
         Some(Outcome::Landed(t)) => ("landed".to_string(), None, Some(t)),
         Some(Outcome::Crashed {
@@ -1090,6 +1107,7 @@ pub fn run_one(
         controller: opts.variant.to_string(),
         planner: opts.params.planner.strategy.to_string(),
         first_detection_s,
+        first_detection_range_m,
         landing_time_s: match (landed, touchdown, first_detection_s) {
             (true, Some(t), Some(d)) => Some(t.t_s - d),
             _ => None,

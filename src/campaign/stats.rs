@@ -73,6 +73,8 @@ pub struct Summary {
     pub touchdown_rel_speed_p50_mps: Option<f64>,
     /// Median of the first detection time, s.
     pub first_detection_p50_s: Option<f64>,
+    /// Median distance vehicle - P at the first detection, m (runs that recorded it).
+    pub first_detection_range_p50_m: Option<f64>,
     /// Total solver failures.
     pub solver_failures: u64,
     /// Simulated seconds per wall second of one run, summed over runs / summed wall time
@@ -104,6 +106,10 @@ pub fn summarize(runs: &[RunResult]) -> Summary {
         .filter_map(|r| r.touchdown_rel_speed_mps)
         .collect();
     let fd: Vec<f64> = runs.iter().filter_map(|r| r.first_detection_s).collect();
+    let fr: Vec<f64> = runs
+        .iter()
+        .filter_map(|r| r.first_detection_range_m)
+        .collect();
     let sim_time_s: f64 = runs.iter().map(|r| r.sim_time_s).sum();
     let wall_s: f64 = runs.iter().map(|r| r.wall_s).sum();
     Summary {
@@ -123,6 +129,7 @@ pub fn summarize(runs: &[RunResult]) -> Summary {
         touchdown_error_p95_m: quantile(&te, 0.95),
         touchdown_rel_speed_p50_mps: quantile(&tv, 0.5),
         first_detection_p50_s: quantile(&fd, 0.5),
+        first_detection_range_p50_m: quantile(&fr, 0.5),
         solver_failures: runs.iter().map(|r| r.solver_failures).sum(),
         realtime_factor: if wall_s > 0.0 {
             sim_time_s / wall_s
@@ -142,7 +149,7 @@ pub fn summary_text(s: &Summary) -> String {
     };
     let outcomes: Vec<String> = s.outcomes.iter().map(|(k, c)| format!("{k} {c}")).collect();
     format!(
-        "runs: {}  ({})\nsuccess: {:.1} % (95 % CI {:.1} - {:.1} %)\nlanding time since first detection: median {}, p95 {}\ntouchdown error: median {}, p95 {}; relative speed median {}\nfirst detection: median {}\nsolver failures: {}\nrealtime factor per core: {:.1}x ({:.0} s simulated in {:.0} s of run time)",
+        "runs: {}  ({})\nsuccess: {:.1} % (95 % CI {:.1} - {:.1} %)\nlanding time since first detection: median {}, p95 {}\ntouchdown error: median {}, p95 {}; relative speed median {}\nfirst detection: median {} at {} from the platform\nsolver failures: {}\nrealtime factor per core: {:.1}x ({:.0} s simulated in {:.0} s of run time)",
         s.runs,
         outcomes.join(", "),
         100.0 * s.success_rate,
@@ -154,6 +161,7 @@ pub fn summary_text(s: &Summary) -> String {
         f(s.touchdown_error_p95_m, "m"),
         f(s.touchdown_rel_speed_p50_mps, "m/s"),
         f(s.first_detection_p50_s, "s"),
+        f(s.first_detection_range_p50_m, "m"),
         s.solver_failures,
         s.realtime_factor,
         s.sim_time_s,
