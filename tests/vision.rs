@@ -625,6 +625,22 @@ fn file_source_reads_a_video_then_ends() {
 
 // ---- Region-of-interest (crop) detection ----
 
+/// Tag ids with their corners, sorted by id.
+type Observed = Vec<(u32, [[f64; 2]; 4])>;
+
+/// One rendered view `dist_m` behind the plate (sensor noise 2 grey levels), a detector, and
+/// the tags it finds in the full frame.
+fn view_behind(
+    params: &Params,
+    dist_m: f64,
+) -> (RenderedFrame, TagDetector, Observed) {
+    let frames = render_shots(params, &shots(&[("b", Shot::behind(dist_m))]), 2.0, None).unwrap();
+    let f = frames[0].clone();
+    let mut det = TagDetector::new(&params.camera, &params.vision).unwrap();
+    let full = observations(det.detect(&f.frame).unwrap().0);
+    (f, det, full)
+}
+
 fn observations(tags: &[dynland::vision::TagObservation]) -> Vec<(u32, [[f64; 2]; 4])> {
     let mut v: Vec<_> = tags.iter().map(|t| (t.id, t.corners_px)).collect();
     v.sort_by_key(|(id, _)| *id);
@@ -791,10 +807,7 @@ fn given_rendered_frames_when_searched_in_a_crop_then_corners_equal_the_full_fra
 fn given_a_crop_without_the_tags_or_cutting_one_when_detected_then_the_full_frame_finds_them_in_the_same_call(
 ) {
     let params = params();
-    let frames = render_shots(&params, &shots(&[("b", Shot::behind(1.5))]), 2.0, None).unwrap();
-    let f = &frames[0];
-    let mut det = TagDetector::new(&params.camera, &params.vision).unwrap();
-    let full = observations(det.detect(&f.frame).unwrap().0);
+    let (f, mut det, full) = view_behind(&params, 1.5);
     assert_eq!(full.len(), 2);
 
     // A crop in the top-left corner, away from the tags.
@@ -912,10 +925,7 @@ fn given_a_crop_without_the_tags_or_cutting_one_when_detected_then_the_full_fram
 #[test]
 fn given_a_gate_crop_when_detected_then_only_the_crop_is_searched_unless_a_tag_is_cut() {
     let params = params();
-    let frames = render_shots(&params, &shots(&[("b", Shot::behind(1.5))]), 2.0, None).unwrap();
-    let f = &frames[0];
-    let mut det = TagDetector::new(&params.camera, &params.vision).unwrap();
-    let full = observations(det.detect(&f.frame).unwrap().0);
+    let (f, mut det, full) = view_behind(&params, 1.5);
     assert_eq!(full.len(), 2);
     let (u0, v0, u1, v1) = full.iter().flat_map(|t| t.1.iter()).fold(
         (
@@ -957,10 +967,7 @@ fn given_a_gate_crop_when_detected_then_only_the_crop_is_searched_unless_a_tag_i
 #[test]
 fn given_empty_outside_or_whole_image_rois_when_detected_then_full_frame_without_panic() {
     let params = params();
-    let frames = render_shots(&params, &shots(&[("b", Shot::behind(2.0))]), 2.0, None).unwrap();
-    let f = &frames[0];
-    let mut det = TagDetector::new(&params.camera, &params.vision).unwrap();
-    let full = observations(det.detect(&f.frame).unwrap().0);
+    let (f, mut det, full) = view_behind(&params, 2.0);
     assert!(!full.is_empty());
     let rect = |x0, y0, width, height| PixelRect {
         x0,

@@ -12,20 +12,19 @@
 //! hands the vehicle back to PX4's hold or land mode, so the autopilot flies it when the app
 //! cannot. The log is flushed on every exit path.
 
+use super::autopilot::{AutopilotEvent, AutopilotState};
 use super::clock::AutopilotClock;
-use super::handshake::{
-    px4_modes, AckResult, HandshakeCommand, HandshakePhase, OffboardHandshake, PX4_AUTO_SUB_LAND,
-    PX4_AUTO_SUB_LOITER, PX4_MAIN_MODE_AUTO,
-};
 use super::link::{self, classify, LinkCounters, Sender};
-use super::telemetry::VehicleTelemetry;
+use super::mission::{
+    command_message, Mission, MissionCommand, MissionEnd, MissionPhase, MissionSetpoint,
+};
 use crate::estimation::{MeasurementSource, PlatformMeasurement, UpdateOutcome};
 use crate::fsm::FlightState;
 use crate::geo::{Geodetic, LocalFrame};
 use crate::lander::{Lander, LanderCommand, LanderError, LanderInput};
 use crate::log::records::*;
 use crate::log::{FlightLog, LogError};
-use crate::params::{ControllerVariant, FailsafeAction, Params};
+use crate::params::{ControllerVariant, Params};
 use crate::vision::worker::{VisionEvent, VisionWorker};
 use crate::vision::PlatformPrior;
 use crate::vision::VehiclePose;
@@ -131,16 +130,6 @@ pub enum AppError {
     },
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Phase {
-    WaitAutopilot,
-    Handshake,
-    Flying,
-    Ending { cut_local_s: f64 },
-    HandingBack { attempts: u32, last_local_s: f64 },
-    Done,
-}
-
 struct Shell {
     params: Params,
     own_sysid: u8,
@@ -153,20 +142,14 @@ struct Shell {
     counters: LinkCounters,
     clock: AutopilotClock,
     t0: Instant,
-    vehicle: VehicleTelemetry,
-    armed: bool,
-    custom_mode: u32,
-    landed_on_ground: bool,
-    last_heartbeat_local_s: Option<f64>,
-    frame: Option<LocalFrame>,
+    /// The autopilot from its messages (heartbeat time on the local clock).
+    ap: AutopilotState,
     pending: Vec<PlatformMeasurement>,
     lander: Lander,
-    handshake: OffboardHandshake,
+    mission: Mission,
     log: FlightLog,
     report: FlyReport,
-    phase: Phase,
     end: Option<FlyEnd>,
-    hand_back_reason: Option<String>,
     vision: Option<VisionWorker>,
     /// The clock offset shared with the camera threads (f64 bits; NaN before sync).
     shared_offset: Arc<AtomicU64>,
@@ -230,25 +213,19 @@ impl Shell {
     }
 
     fn handle_autopilot(&mut self, local: f64, msg: MavMessage) {
-        match msg {
-            MavMessage::HEARTBEAT(h) => {
-                self.last_heartbeat_local_s = Some(local);
-                self.armed = h
-                    .base_mode
-                    .contains(c::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
-                self.custom_mode = h.custom_mode;
-                self.handshake.on_heartbeat(self.armed, h.custom_mode);
+        match self.ap.on_message(local, &msg) {
+            Some(ev @ AutopilotEvent::Heartbeat) => {
+                let now = self.now_s().unwrap_or(0.0);
+                self.mission.on_autopilot_event(now, &ev, &self.ap);
             }
-            MavMessage::LOCAL_POSITION_NED(p) => {
-                let t = p.time_boot_ms as f64 * 1e-3;
-                self.clock.observe(local, t);
-                let pose = self.vehicle.on_local_position(&p);
+            Some(AutopilotEvent::LocalPosition { t_s, pose }) => {
+                self.clock.observe(local, t_s);
                 self.publish_clock_and_pose(pose);
-                let v = self.vehicle;
+                let v = self.ap.vehicle;
                 let q = v.q_ned_frd;
                 let _ = self.log.write(
                     topics::VEHICLE,
-                    t,
+                    t_s,
                     &VehicleRecord {
                         p_ned_m: v.p_ned_m.into(),
                         v_ned_mps: v.v_ned_mps.into(),
@@ -256,62 +233,29 @@ impl Shell {
                     },
                 );
             }
-            MavMessage::ATTITUDE_QUATERNION(a) => {
-                let t = a.time_boot_ms as f64 * 1e-3;
-                self.clock.observe(local, t);
-                let pose = self.vehicle.on_attitude(&a);
+            Some(AutopilotEvent::Attitude { t_s, pose }) => {
+                self.clock.observe(local, t_s);
                 self.publish_clock_and_pose(pose);
             }
-            MavMessage::EXTENDED_SYS_STATE(s) => {
-                self.landed_on_ground =
-                    s.landed_state == c::MavLandedState::MAV_LANDED_STATE_ON_GROUND;
-            }
-            MavMessage::COMMAND_ACK(a) => {
+            Some(
+                ev @ AutopilotEvent::Ack {
+                    command, result, ..
+                },
+            ) => {
                 let now = self.now_s().unwrap_or(0.0);
-                let result = match a.result {
-                    c::MavResult::MAV_RESULT_ACCEPTED => AckResult::Accepted,
-                    c::MavResult::MAV_RESULT_TEMPORARILY_REJECTED => AckResult::TemporarilyRejected,
-                    c::MavResult::MAV_RESULT_DENIED => AckResult::Denied,
-                    c::MavResult::MAV_RESULT_UNSUPPORTED => AckResult::Unsupported,
-                    c::MavResult::MAV_RESULT_IN_PROGRESS => AckResult::InProgress,
-                    _ => AckResult::Failed,
-                };
-                let cmd = match a.command {
-                    c::MavCmd::MAV_CMD_DO_SET_MODE => Some(HandshakeCommand::SetOffboard),
-                    c::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => Some(HandshakeCommand::Arm),
-                    _ => None,
-                };
-                self.event("command_ack", format!("{:?}: {:?}", a.command, a.result));
-                if let (Some(cmd), Phase::Handshake) = (cmd, self.phase) {
-                    self.handshake.on_ack(now, cmd, result);
-                }
-                if a.command == c::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM
-                    && result == AckResult::Accepted
-                    && matches!(self.phase, Phase::Ending { .. })
-                {
-                    self.end = Some(FlyEnd::Landed);
-                    self.phase = Phase::Done;
+                self.event("command_ack", format!("{command:?}: {result:?}"));
+                if let Some(end) = self.mission.on_autopilot_event(now, &ev, &self.ap) {
+                    self.end_with(end);
                 }
             }
-            MavMessage::HOME_POSITION(h) if self.frame.is_none() => {
-                let home = Geodetic::from_mavlink(h.latitude, h.longitude, h.altitude);
-                let home_local = Vector3::new(h.x as f64, h.y as f64, h.z as f64);
-                let origin = LocalFrame::new(home).to_geodetic(&(-home_local));
-                self.frame = Some(LocalFrame::new(origin));
-                self.event(
-                    "origin",
-                    format!(
-                        "local origin from HOME_POSITION: {:.7}, {:.7}, {:.2} m",
-                        origin.lat_deg, origin.lon_deg, origin.alt_m
-                    ),
-                );
-            }
-            MavMessage::GPS_GLOBAL_ORIGIN(g) if self.frame.is_none() => {
-                let origin = Geodetic::from_mavlink(g.latitude, g.longitude, g.altitude);
-                self.frame = Some(LocalFrame::new(origin));
-                self.event("origin", "local origin from GPS_GLOBAL_ORIGIN".into());
-            }
-            _ => {}
+            Some(AutopilotEvent::Origin { from, origin }) => self.event(
+                "origin",
+                format!(
+                    "local origin from {from}: {:.7}, {:.7}, {:.2} m",
+                    origin.lat_deg, origin.lon_deg, origin.alt_m
+                ),
+            ),
+            None => {}
         }
     }
 
@@ -353,7 +297,7 @@ impl Shell {
         let MavMessage::GLOBAL_POSITION_INT(g) = msg else {
             return;
         };
-        let (Some(frame), Some(t_arrival)) = (self.frame, self.clock.to_autopilot(local)) else {
+        let (Some(frame), Some(t_arrival)) = (self.ap.frame, self.clock.to_autopilot(local)) else {
             return;
         };
         self.report.gps_fixes += 1;
@@ -367,7 +311,7 @@ impl Shell {
 
     /// Level attitude at the current yaw with the given normalised thrust.
     fn level_setpoint(&self, thrust_norm: f64) -> MavMessage {
-        let q = self.vehicle.q_ned_frd;
+        let q = self.ap.vehicle.q_ned_frd;
         let yaw = {
             let x = q * Vector3::x();
             x.y.atan2(x.x)
@@ -391,140 +335,60 @@ impl Shell {
         let Some(now) = self.now_s() else {
             return;
         };
-        let hb_lost = self
-            .last_heartbeat_local_s
-            .is_none_or(|t| local - t > self.params.app.heartbeat_timeout_s);
-        match self.phase {
-            Phase::WaitAutopilot => {
-                if self.vehicle.has_position() && !hb_lost && self.peer.is_some() {
-                    self.phase = Phase::Handshake;
-                    self.event("handshake", "autopilot seen; streaming setpoints".into());
-                }
-            }
-            Phase::Handshake => {
+        if self.mission.phase() == MissionPhase::Handshake {
+            // The platform estimate follows the ground vehicle's GPS before the flight.
+            self.lander.observe_gps(now, &mut self.pending);
+            self.log_outcomes(now);
+            self.push_prior(now);
+        }
+        let step = self
+            .mission
+            .update(local, now, &self.ap, self.peer.is_some());
+        for (kind, text) in step.events {
+            self.event(kind, text);
+        }
+        match step.setpoint {
+            MissionSetpoint::None => {}
+            MissionSetpoint::Idle => {
                 let sp = self.idle_setpoint();
                 self.send(&sp).await;
-                // The platform estimate follows the ground vehicle's GPS before the flight.
-                self.lander.observe_gps(now, &mut self.pending);
-                self.log_outcomes(now);
-                self.push_prior(now);
-                if let Some(cmd) = self.handshake.update(now) {
-                    let msg = match cmd {
-                        HandshakeCommand::SetOffboard => link::set_px4_mode(self.ap_sysid, 6, 0, 0),
-                        HandshakeCommand::Arm => link::arm_disarm(self.ap_sysid, true, false, 0),
-                    };
-                    self.event("handshake", format!("sending {cmd:?}"));
-                    self.send(&msg).await;
-                }
-                match self.handshake.phase() {
-                    HandshakePhase::Done => {
-                        self.phase = Phase::Flying;
-                        self.report.mission_start_s = Some(now);
-                        // Keep only recent GPS fixes for the first fusion.
-                        self.pending.retain(|m| now - m.t_s < 1.0);
-                        self.event("handshake", "armed in OFFBOARD".into());
-                    }
-                    HandshakePhase::Failed {
-                        command,
-                        result,
-                        attempts,
-                    } => {
-                        let reason = format!(
-                            "{command:?} not accepted after {attempts} attempts (last answer: {result:?})"
-                        );
-                        self.event("handshake_failed", reason.clone());
-                        self.end = Some(FlyEnd::HandshakeFailed { reason });
-                        self.phase = Phase::Done;
-                    }
-                    _ => {}
-                }
             }
-            Phase::Flying => {
-                if hb_lost {
-                    self.start_hand_back(local, "autopilot heartbeat lost".into());
-                    return;
-                }
-                self.fly_tick(now, local).await;
-            }
-            Phase::Ending { cut_local_s } => {
-                // Level out on reduced thrust for a moment (the attitude loop needs thrust to
-                // level the frame; a cut while tilted lands tilted), then idle.
-                let settling =
-                    local - cut_local_s < self.params.app.end_settle_s && !self.landed_on_ground;
-                let sp = if settling {
-                    self.level_setpoint(
-                        self.params.app.end_settle_thrust_ratio
-                            * self.params.vehicle.hover_thrust_norm,
-                    )
-                } else {
-                    self.idle_setpoint()
-                };
+            MissionSetpoint::Level { thrust_norm } => {
+                let sp = self.level_setpoint(thrust_norm);
                 self.send(&sp).await;
-                let timeout = local - cut_local_s > self.params.app.disarm_timeout_s;
-                if (self.landed_on_ground && !settling) || timeout {
-                    // Force after the timeout: the motors must stop on the deck.
-                    let msg = link::arm_disarm(self.ap_sysid, false, timeout, 0);
-                    self.send(&msg).await;
-                }
-                if !self.armed && self.last_heartbeat_local_s.is_some_and(|t| t > cut_local_s) {
-                    self.end = Some(FlyEnd::Landed);
-                    self.phase = Phase::Done;
-                } else if hb_lost {
-                    // Nobody left to confirm the disarm: say so and stop (idle was commanded).
-                    let reason = "autopilot heartbeat lost after End (idle thrust commanded, \
-                                  disarm not confirmed)"
-                        .to_string();
-                    self.event("failsafe", reason.clone());
-                    self.end = Some(FlyEnd::HandedBack { reason });
-                    self.phase = Phase::Done;
-                }
             }
-            Phase::HandingBack {
-                attempts,
-                last_local_s,
-            } => {
-                let (main, sub) = px4_modes(self.custom_mode);
-                let want_sub = match self.params.app.failsafe_action {
-                    FailsafeAction::Hold => PX4_AUTO_SUB_LOITER,
-                    FailsafeAction::Land => PX4_AUTO_SUB_LAND,
-                };
-                let reason = self.hand_back_reason.clone().unwrap_or_default();
-                if (main == PX4_MAIN_MODE_AUTO && sub == want_sub) || !self.armed {
-                    self.end = Some(FlyEnd::HandedBack { reason });
-                    self.phase = Phase::Done;
-                } else if attempts >= self.params.app.command_max_attempts {
-                    self.event(
-                        "hand_back",
-                        format!("PX4 did not confirm the {want_sub} mode; it will leave OFFBOARD by itself when our setpoints stop"),
-                    );
-                    self.end = Some(FlyEnd::HandedBack { reason });
-                    self.phase = Phase::Done;
-                } else if local - last_local_s >= self.params.app.command_ack_timeout_s {
-                    let msg = link::set_px4_mode(self.ap_sysid, PX4_MAIN_MODE_AUTO, want_sub, 0);
-                    self.send(&msg).await;
-                    self.phase = Phase::HandingBack {
-                        attempts: attempts + 1,
-                        last_local_s: local,
-                    };
-                }
+            MissionSetpoint::Fly => self.fly_tick(now, local).await,
+        }
+        if let Some(cmd) = step.command {
+            if let MissionCommand::Handshake(c) = cmd {
+                self.event("handshake", format!("sending {c:?}"));
             }
-            Phase::Done => {}
+            let msg = command_message(self.ap_sysid, cmd);
+            self.send(&msg).await;
+        }
+        if step.flight_started {
+            self.report.mission_start_s = Some(now);
+            // Keep only recent measurements for the first fusion.
+            self.pending.retain(|m| now - m.t_s < 1.0);
+        }
+        if let Some(end) = step.end {
+            self.end_with(end);
         }
     }
 
+    /// Records how the mission ended.
+    fn end_with(&mut self, end: MissionEnd) {
+        self.end = Some(match end {
+            MissionEnd::Landed => FlyEnd::Landed,
+            MissionEnd::HandshakeFailed { reason } => FlyEnd::HandshakeFailed { reason },
+            MissionEnd::HandedBack { reason } => FlyEnd::HandedBack { reason },
+        });
+    }
+
     fn start_hand_back(&mut self, local: f64, reason: String) {
-        if matches!(self.phase, Phase::HandingBack { .. } | Phase::Done) {
-            return;
+        if let Some((kind, text)) = self.mission.hand_back(local, reason) {
+            self.event(kind, text);
         }
-        self.event(
-            "failsafe",
-            format!("handing back to the autopilot: {reason}"),
-        );
-        self.hand_back_reason = Some(reason);
-        self.phase = Phase::HandingBack {
-            attempts: 0,
-            last_local_s: local - 1e9,
-        };
     }
 
     /// Gives the vision worker's view gate the newest platform estimate.
@@ -570,7 +434,7 @@ impl Shell {
 
     async fn fly_tick(&mut self, now: f64, local: f64) {
         self.poll_vision();
-        let vehicle = self.vehicle.state();
+        let vehicle = self.ap.vehicle.state();
         let measurements = std::mem::take(&mut self.pending);
         let t_solve = Instant::now();
         let out = self.lander.update(
@@ -578,7 +442,7 @@ impl Shell {
             &LanderInput {
                 vehicle,
                 measurements: &measurements,
-                autopilot_landed: self.landed_on_ground,
+                autopilot_landed: self.ap.landed_on_ground,
             },
         );
         let solve_us = t_solve.elapsed().as_secs_f64() * 1e6;
@@ -708,7 +572,7 @@ impl Shell {
             }
             LanderCommand::MotorsOff => {
                 self.event("end", "touchdown: cutting the motors".into());
-                self.phase = Phase::Ending { cut_local_s: local };
+                self.mission.end_flight(local);
                 let sp = self.level_setpoint(
                     self.params.app.end_settle_thrust_ratio * self.params.vehicle.hover_thrust_norm,
                 );
@@ -801,19 +665,10 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
         counters: LinkCounters::default(),
         clock: AutopilotClock::new(),
         t0,
-        vehicle: VehicleTelemetry::default(),
-        armed: false,
-        custom_mode: 0,
-        landed_on_ground: true,
-        last_heartbeat_local_s: None,
-        frame,
+        ap: AutopilotState::new(frame),
         pending: Vec::with_capacity(64),
         lander,
-        handshake: OffboardHandshake::new(
-            params.app.offboard_prestream_s,
-            params.app.command_ack_timeout_s,
-            params.app.command_max_attempts,
-        ),
+        mission: Mission::new(&params),
         log,
         report: FlyReport {
             end: FlyEnd::NoAutopilot,
@@ -830,9 +685,7 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
             replans: (0, 0),
             log: opts.log_path.clone(),
         },
-        phase: Phase::WaitAutopilot,
         end: None,
-        hand_back_reason: None,
         vision,
         shared_offset,
         params,
@@ -848,7 +701,7 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
     let mut sigterm = signal_term();
     let mut requested_at: Option<f64> = None;
     loop {
-        if sh.phase == Phase::Done {
+        if sh.mission.phase() == MissionPhase::Done {
             break;
         }
         tokio::select! {
@@ -863,7 +716,7 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
             }
             _ = tick.tick() => {
                 sh.tick().await;
-                if sh.frame.is_none() && sh.peer.is_some() {
+                if sh.ap.frame.is_none() && sh.peer.is_some() {
                     let local = sh.local_s();
                     if requested_at.is_none_or(|t| local - t > 1.0) {
                         requested_at = Some(local);
@@ -885,22 +738,22 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
             }
             _ = &mut deadline => {
                 let local = sh.local_s();
-                match sh.phase {
-                    Phase::Flying | Phase::Ending { .. } => sh.start_hand_back(local, format!("time limit {} s", opts.time_limit_s)),
-                    Phase::HandingBack { .. } => {}
-                    _ => { sh.phase = Phase::Done; }
+                match sh.mission.phase() {
+                    MissionPhase::Flying | MissionPhase::Ending { .. } => sh.start_hand_back(local, format!("time limit {} s", opts.time_limit_s)),
+                    MissionPhase::HandingBack { .. } => {}
+                    _ => sh.mission.stop(),
                 }
                 deadline.as_mut().reset(tokio::time::Instant::now() + Duration::from_secs(5));
             }
             _ = tokio::signal::ctrl_c() => {
                 let local = sh.local_s();
                 sh.event("signal", "SIGINT".into());
-                if matches!(sh.phase, Phase::Flying | Phase::Ending { .. }) { sh.start_hand_back(local, "SIGINT".into()); } else { sh.phase = Phase::Done; }
+                if matches!(sh.mission.phase(), MissionPhase::Flying | MissionPhase::Ending { .. }) { sh.start_hand_back(local, "SIGINT".into()); } else { sh.mission.stop(); }
             }
             _ = sigterm.recv() => {
                 let local = sh.local_s();
                 sh.event("signal", "SIGTERM".into());
-                if matches!(sh.phase, Phase::Flying | Phase::Ending { .. }) { sh.start_hand_back(local, "SIGTERM".into()); } else { sh.phase = Phase::Done; }
+                if matches!(sh.mission.phase(), MissionPhase::Flying | MissionPhase::Ending { .. }) { sh.start_hand_back(local, "SIGTERM".into()); } else { sh.mission.stop(); }
             }
         }
     }

@@ -10,25 +10,23 @@
 //! ATTITUDE_QUATERNION, the local origin from HOME_POSITION, the platform GPS from
 //! GLOBAL_POSITION_INT through [`LocalFrame`]; rendered frames go through [`VisionPipeline`] with
 //! a [`PoseHistory`] fed from the parsed telemetry; [`Lander`] ticks at `control.rate_hz`; the
-//! offboard handshake ([`OffboardHandshake`]) streams setpoints, asks for OFFBOARD and arms
-//! through the emulator. End: thrust 0, disarm once landed; HandBack: AUTO.LOITER / AUTO.LAND.
+//! autopilot's messages are read by [`crate::app::autopilot::AutopilotState`] and the mission
+//! (handshake, End, hand-back) runs in [`Mission`], the same blocks as the networked shell.
+//! End: thrust 0, disarm once landed; HandBack: AUTO.LOITER / AUTO.LAND.
 //!
 //! Only the transport (in-memory datagram queues instead of UDP/TCP) and the clock (simulated
 //! instead of the wall clock; the autopilot time base is the world time, as `time_boot_ms`)
 //! differ from the networked pair. The detector's processing time is modelled by delivering
 //! each measurement `vision_latency_s` after its exposure.
 
-use crate::app::handshake::{
-    px4_modes, AckResult, HandshakeCommand, HandshakePhase, OffboardHandshake, PX4_AUTO_SUB_LAND,
-    PX4_AUTO_SUB_LOITER, PX4_MAIN_MODE_AUTO,
-};
+use crate::app::autopilot::{AutopilotEvent, AutopilotState};
 use crate::app::link::{self, classify, LinkCounters, Sender};
-use crate::app::telemetry::VehicleTelemetry;
+use crate::app::mission::{command_message, Mission, MissionEnd, MissionPhase, MissionSetpoint};
 use crate::estimation::PlatformMeasurement;
 use crate::fsm::FlightState;
 use crate::geo::{Geodetic, LocalFrame};
 use crate::lander::{Lander, LanderCommand, LanderError, LanderInput};
-use crate::params::{ControllerVariant, FailsafeAction, Params};
+use crate::params::{ControllerVariant, Params};
 use crate::vision::{Frame, PlatformPrior, PoseHistory, VisionError, VisionPipeline};
 use dynland_sitl::camera::{
     BodyState, CameraConfig, CameraError, PlatformPose as CamPlatformPose, Renderer, SceneGeometry,
@@ -277,16 +275,6 @@ impl Fnv {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum Phase {
-    WaitAutopilot,
-    Handshake,
-    Flying,
-    Ending { cut_s: f64 },
-    HandingBack { attempts: u32, last_s: f64 },
-    Done,
-}
-
 /// The renderer's scene from the world's platform and tags (as the simulator's camera shell).
 pub fn scene_of(world: &World) -> SceneGeometry {
     let g = world.platform_geometry();
@@ -355,23 +343,16 @@ pub use crate::app::link::gps_measurement;
 struct App {
     params: Params,
     lander: Lander,
-    handshake: OffboardHandshake,
-    phase: Phase,
+    mission: Mission,
     seq: u8,
     buf: Vec<u8>,
     counters: LinkCounters,
-    /// Vehicle from telemetry.
-    vehicle: VehicleTelemetry,
-    armed: bool,
-    custom_mode: u32,
-    landed_on_ground: bool,
-    last_heartbeat_s: Option<f64>,
-    frame: Option<LocalFrame>,
+    /// The autopilot from its messages (as `fly.rs`).
+    ap: AutopilotState,
     home_requested_s: Option<f64>,
     pending: Vec<PlatformMeasurement>,
     poses: PoseHistory,
     end_reason: Option<(String, Option<String>)>,
-    hand_back_reason: Option<String>,
     hash: Fnv,
     setpoints: u64,
     max_tracking_error_m: f64,
@@ -400,26 +381,15 @@ impl App {
         });
         Ok(Self {
             lander: Lander::with_variant(params, variant)?,
-            handshake: OffboardHandshake::new(
-                params.app.offboard_prestream_s,
-                params.app.command_ack_timeout_s,
-                params.app.command_max_attempts,
-            ),
-            phase: Phase::WaitAutopilot,
+            mission: Mission::new(params),
             seq: 0,
             buf: Vec::with_capacity(300),
             counters: LinkCounters::default(),
-            vehicle: VehicleTelemetry::default(),
-            armed: false,
-            custom_mode: 0,
-            landed_on_ground: true,
-            last_heartbeat_s: None,
-            frame,
+            ap: AutopilotState::new(frame),
             home_requested_s: None,
             pending: Vec::with_capacity(64),
             poses: PoseHistory::new(params.vision.pose_history_len, params.vision.max_pose_gap_s),
             end_reason: None,
-            hand_back_reason: None,
             hash: Fnv::new(),
             setpoints: 0,
             max_tracking_error_m: 0.0,
@@ -457,7 +427,7 @@ impl App {
                 Sender::Foreign => self.counters.foreign += 1,
                 Sender::Autopilot => self.handle_autopilot(now, m),
                 Sender::GroundVehicle => {
-                    if let (MavMessage::GLOBAL_POSITION_INT(g), Some(frame)) = (&m, self.frame) {
+                    if let (MavMessage::GLOBAL_POSITION_INT(g), Some(frame)) = (&m, self.ap.frame) {
                         self.gps_fixes += 1;
                         self.pending
                             .push(gps_measurement(g, &frame, now, &self.params));
@@ -468,58 +438,20 @@ impl App {
     }
 
     fn handle_autopilot(&mut self, now: f64, msg: MavMessage) {
-        match msg {
-            MavMessage::HEARTBEAT(h) => {
-                self.last_heartbeat_s = Some(now);
-                self.armed = h
-                    .base_mode
-                    .contains(c::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
-                self.custom_mode = h.custom_mode;
-                self.handshake.on_heartbeat(self.armed, h.custom_mode);
-            }
-            MavMessage::LOCAL_POSITION_NED(p) => {
-                if let Some(pose) = self.vehicle.on_local_position(&p) {
-                    self.poses.push(pose);
-                }
-            }
-            MavMessage::ATTITUDE_QUATERNION(a) => {
-                if let Some(pose) = self.vehicle.on_attitude(&a) {
-                    self.poses.push(pose);
-                }
-            }
-            MavMessage::EXTENDED_SYS_STATE(s) => {
-                self.landed_on_ground =
-                    s.landed_state == c::MavLandedState::MAV_LANDED_STATE_ON_GROUND;
-            }
-            MavMessage::COMMAND_ACK(a) => {
-                let result = match a.result {
-                    c::MavResult::MAV_RESULT_ACCEPTED => AckResult::Accepted,
-                    c::MavResult::MAV_RESULT_TEMPORARILY_REJECTED => AckResult::TemporarilyRejected,
-                    c::MavResult::MAV_RESULT_DENIED => AckResult::Denied,
-                    c::MavResult::MAV_RESULT_UNSUPPORTED => AckResult::Unsupported,
-                    c::MavResult::MAV_RESULT_IN_PROGRESS => AckResult::InProgress,
-                    _ => AckResult::Failed,
-                };
-                let cmd = match a.command {
-                    c::MavCmd::MAV_CMD_DO_SET_MODE => Some(HandshakeCommand::SetOffboard),
-                    c::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => Some(HandshakeCommand::Arm),
-                    _ => None,
-                };
-                if let (Some(cmd), Phase::Handshake) = (cmd, self.phase) {
-                    self.handshake.on_ack(now, cmd, result);
-                }
-            }
-            MavMessage::HOME_POSITION(h) if self.frame.is_none() => {
-                let home = Geodetic::from_mavlink(h.latitude, h.longitude, h.altitude);
-                let home_local = Vector3::new(h.x as f64, h.y as f64, h.z as f64);
-                let origin = LocalFrame::new(home).to_geodetic(&(-home_local));
-                self.frame = Some(LocalFrame::new(origin));
-            }
-            MavMessage::GPS_GLOBAL_ORIGIN(g) if self.frame.is_none() => {
-                let origin = Geodetic::from_mavlink(g.latitude, g.longitude, g.altitude);
-                self.frame = Some(LocalFrame::new(origin));
-            }
-            _ => {}
+        let Some(ev) = self.ap.on_message(now, &msg) else {
+            return;
+        };
+        if let AutopilotEvent::LocalPosition {
+            pose: Some(pose), ..
+        }
+        | AutopilotEvent::Attitude {
+            pose: Some(pose), ..
+        } = ev
+        {
+            self.poses.push(pose);
+        }
+        if let Some(end) = self.mission.on_autopilot_event(now, &ev, &self.ap) {
+            self.finish(end);
         }
     }
 
@@ -529,7 +461,7 @@ impl App {
 
     /// Level attitude at the current yaw with the given thrust (as `fly.rs`).
     fn level_setpoint(&self, now: f64, thrust_norm: f64) -> MavMessage {
-        let x = self.vehicle.q_ned_frd * Vector3::x();
+        let x = self.ap.vehicle.q_ned_frd * Vector3::x();
         let level = UnitQuaternion::from_euler_angles(0.0, 0.0, x.y.atan2(x.x));
         link::attitude_target(
             wrap_time_ms(now),
@@ -557,27 +489,19 @@ impl App {
         self.send(out, msg);
     }
 
-    fn finish(&mut self, kind: &str, reason: Option<String>) {
-        self.end_reason = Some((kind.to_string(), reason));
-        self.phase = Phase::Done;
-    }
-
-    fn start_hand_back(&mut self, now: f64, reason: String) {
-        if matches!(self.phase, Phase::HandingBack { .. } | Phase::Done) {
-            return;
-        }
-        self.hand_back_reason = Some(reason);
-        self.phase = Phase::HandingBack {
-            attempts: 0,
-            last_s: now - 1e9,
-        };
+    fn finish(&mut self, end: MissionEnd) {
+        self.end_reason = Some(match end {
+            MissionEnd::Landed => ("landed".into(), None),
+            MissionEnd::HandshakeFailed { reason } => ("handshake_failed".into(), Some(reason)),
+            MissionEnd::HandedBack { reason } => ("handed_back".into(), Some(reason)),
+        });
     }
 
     /// One control tick at `now` (the fly shell's `tick`).
     fn tick(&mut self, now: f64, out: &mut VecDeque<Vec<u8>>) {
         let ap = self.params.app.autopilot_sysid;
-        if self.frame.is_none()
-            && self.last_heartbeat_s.is_some()
+        if self.ap.frame.is_none()
+            && self.ap.last_heartbeat_s.is_some()
             && self.home_requested_s.is_none_or(|t| now - t > 1.0)
         {
             self.home_requested_s = Some(now);
@@ -591,114 +515,44 @@ impl App {
                 self.send(out, &m);
             }
         }
-        let hb_lost = self
-            .last_heartbeat_s
-            .is_none_or(|t| now - t > self.params.app.heartbeat_timeout_s);
-        match self.phase {
-            Phase::WaitAutopilot => {
-                if self.vehicle.has_position() && !hb_lost {
-                    self.phase = Phase::Handshake;
-                }
-            }
-            Phase::Handshake => {
+        if self.mission.phase() == MissionPhase::Handshake {
+            // As fly.rs: the platform estimate follows the GPS before the flight.
+            self.lander.observe_gps(now, &mut self.pending);
+        }
+        let step = self.mission.update(now, now, &self.ap, true);
+        match step.setpoint {
+            MissionSetpoint::None => {}
+            MissionSetpoint::Idle => {
                 let sp = self.idle_setpoint(now);
                 self.send_setpoint(out, now, &sp);
-                // As fly.rs: the platform estimate follows the GPS before the flight.
-                self.lander.observe_gps(now, &mut self.pending);
-                if let Some(cmd) = self.handshake.update(now) {
-                    let msg = match cmd {
-                        HandshakeCommand::SetOffboard => link::set_px4_mode(ap, 6, 0, 0),
-                        HandshakeCommand::Arm => link::arm_disarm(ap, true, false, 0),
-                    };
-                    self.send(out, &msg);
-                }
-                match self.handshake.phase() {
-                    HandshakePhase::Done => {
-                        self.phase = Phase::Flying;
-                        self.pending.retain(|m| now - m.t_s < 1.0);
-                    }
-                    HandshakePhase::Failed {
-                        command,
-                        result,
-                        attempts,
-                    } => self.finish(
-                        "handshake_failed",
-                        Some(format!(
-                            "{command:?} not accepted after {attempts} attempts (last answer: {result:?})"
-                        )),
-                    ),
-                    _ => {}
-                }
             }
-            Phase::Flying => {
-                if hb_lost {
-                    self.start_hand_back(now, "autopilot heartbeat lost".into());
-                    return;
-                }
-                self.fly_tick(now, out);
-            }
-            Phase::Ending { cut_s } => {
-                // As fly.rs: level out on reduced thrust, then idle.
-                let settling = now - cut_s < self.params.app.end_settle_s && !self.landed_on_ground;
-                let sp = if settling {
-                    self.level_setpoint(
-                        now,
-                        self.params.app.end_settle_thrust_ratio
-                            * self.params.vehicle.hover_thrust_norm,
-                    )
-                } else {
-                    self.idle_setpoint(now)
-                };
+            MissionSetpoint::Level { thrust_norm } => {
+                let sp = self.level_setpoint(now, thrust_norm);
                 self.send_setpoint(out, now, &sp);
-                let timeout = now - cut_s > self.params.app.disarm_timeout_s;
-                if (self.landed_on_ground && !settling) || timeout {
-                    let msg = link::arm_disarm(ap, false, timeout, 0);
-                    self.send(out, &msg);
-                }
-                if !self.armed && self.last_heartbeat_s.is_some_and(|t| t > cut_s) {
-                    self.finish("landed", None);
-                } else if hb_lost {
-                    // As fly.rs: nobody left to confirm the disarm.
-                    self.finish(
-                        "handed_back",
-                        Some("autopilot heartbeat lost after End".into()),
-                    );
-                }
             }
-            Phase::HandingBack { attempts, last_s } => {
-                let (main, sub) = px4_modes(self.custom_mode);
-                let want_sub = match self.params.app.failsafe_action {
-                    FailsafeAction::Hold => PX4_AUTO_SUB_LOITER,
-                    FailsafeAction::Land => PX4_AUTO_SUB_LAND,
-                };
-                let reason = self.hand_back_reason.clone();
-                if (main == PX4_MAIN_MODE_AUTO && sub == want_sub)
-                    || !self.armed
-                    || attempts >= self.params.app.command_max_attempts
-                {
-                    self.finish("handed_back", reason);
-                } else if now - last_s >= self.params.app.command_ack_timeout_s {
-                    let msg = link::set_px4_mode(ap, PX4_MAIN_MODE_AUTO, want_sub, 0);
-                    self.send(out, &msg);
-                    self.phase = Phase::HandingBack {
-                        attempts: attempts + 1,
-                        last_s: now,
-                    };
-                }
-            }
-            Phase::Done => {}
+            MissionSetpoint::Fly => self.fly_tick(now, out),
+        }
+        if let Some(cmd) = step.command {
+            let msg = command_message(ap, cmd);
+            self.send(out, &msg);
+        }
+        if step.flight_started {
+            self.pending.retain(|m| now - m.t_s < 1.0);
+        }
+        if let Some(end) = step.end {
+            self.finish(end);
         }
     }
 
     fn fly_tick(&mut self, now: f64, out: &mut VecDeque<Vec<u8>>) {
-        let vehicle = self.vehicle.state();
+        let vehicle = self.ap.vehicle.state();
         let measurements = std::mem::take(&mut self.pending);
         let o = self.lander.update(
             now,
             &LanderInput {
                 vehicle,
                 measurements: &measurements,
-                autopilot_landed: self.landed_on_ground,
+                autopilot_landed: self.ap.landed_on_ground,
             },
         );
         let vision_fused = self
@@ -767,9 +621,9 @@ impl App {
                 self.solver_failures += 1;
             }
         }
-        if let (Some(r), true) = (o.reference, self.vehicle.has_position()) {
+        if let (Some(r), true) = (o.reference, self.ap.vehicle.has_position()) {
             if o.state == FlightState::Landing {
-                let e = (r.p_ned_m - self.vehicle.p_ned_m).norm();
+                let e = (r.p_ned_m - self.ap.vehicle.p_ned_m).norm();
                 if e.is_finite() && e > self.max_tracking_error_m {
                     self.max_tracking_error_m = e;
                 }
@@ -791,7 +645,7 @@ impl App {
                 self.send_setpoint(out, now, &msg);
             }
             LanderCommand::MotorsOff => {
-                self.phase = Phase::Ending { cut_s: now };
+                self.mission.end_flight(now);
                 let sp = self.level_setpoint(
                     now,
                     self.params.app.end_settle_thrust_ratio * self.params.vehicle.hover_thrust_norm,
@@ -803,7 +657,7 @@ impl App {
                     .transition
                     .map(|t| t.reason.to_string())
                     .unwrap_or_else(|| "failsafe".into());
-                self.start_hand_back(now, reason);
+                self.mission.hand_back(now, reason);
             }
         }
     }
@@ -1014,7 +868,7 @@ pub fn run_one(
             next_ctrl_s += ctrl_dt;
             app.tick(now, &mut to_sim);
             if opts.trace {
-                let ending = matches!(app.phase, Phase::Ending { .. });
+                let ending = matches!(app.mission.phase(), MissionPhase::Ending { .. });
                 let row = app.last_tick.take().or(ending.then_some((
                     FlightState::End,
                     [f64::NAN; 3],
@@ -1052,7 +906,7 @@ pub fn run_one(
             app.send(&mut to_sim, &link::heartbeat());
         }
 
-        if end_truth.is_none() && matches!(app.phase, Phase::Ending { .. }) {
+        if end_truth.is_none() && matches!(app.mission.phase(), MissionPhase::Ending { .. }) {
             let q = world.quad_state();
             let p = world.platform_pose();
             let ev = app.est_platform_v.map_or([f64::NAN; 2], |v| {
@@ -1068,10 +922,10 @@ pub fn run_one(
         }
         if world.outcome().is_some() {
             let t_end = *ending.get_or_insert(now + opts.linger_s);
-            if now + 1e-9 >= t_end || app.phase == Phase::Done {
+            if now + 1e-9 >= t_end || app.mission.phase() == MissionPhase::Done {
                 break;
             }
-        } else if app.phase == Phase::Done || now > hard_limit_s {
+        } else if app.mission.phase() == MissionPhase::Done || now > hard_limit_s {
             break;
         }
     }

@@ -1,0 +1,258 @@
+//! The app's view of the autopilot, built from its MAVLink messages; one block for the networked
+//! shell (`fly`) and the lockstep campaign runner, so that both read the autopilot the same way:
+//! heartbeat (armed, custom mode, when it was last heard), PX4's land detector, the local
+//! origin (GPS_GLOBAL_ORIGIN, else HOME_POSITION), the vehicle telemetry and the command
+//! acknowledgements. Pure: the shell passes each message with its arrival time on the shell's
+//! own monotonic clock and acts on the returned [`AutopilotEvent`] (log, clock sync, poses).
+
+use super::handshake::{AckResult, HandshakeCommand};
+use super::telemetry::VehicleTelemetry;
+use crate::geo::{Geodetic, LocalFrame};
+use crate::vision::VehiclePose;
+use mavlink::dialects::common::{self as c, MavMessage};
+use nalgebra::Vector3;
+
+/// What an autopilot message changed, for the shell to act on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum AutopilotEvent {
+    /// HEARTBEAT: `armed` and `custom_mode` are updated.
+    Heartbeat,
+    /// LOCAL_POSITION_NED at autopilot time `t_s`; the pose once the attitude is known too.
+    LocalPosition {
+        /// Autopilot time of the message, s.
+        t_s: f64,
+        /// The vehicle pose for the vision's history.
+        pose: Option<VehiclePose>,
+    },
+    /// ATTITUDE_QUATERNION at autopilot time `t_s`.
+    Attitude {
+        /// Autopilot time of the message, s.
+        t_s: f64,
+        /// The vehicle pose for the vision's history.
+        pose: Option<VehiclePose>,
+    },
+    /// COMMAND_ACK, with the handshake step it answers (if any).
+    Ack {
+        /// The acknowledged command.
+        command: c::MavCmd,
+        /// Its result.
+        result: AckResult,
+        /// The OFFBOARD handshake step it answers.
+        handshake: Option<HandshakeCommand>,
+    },
+    /// The local origin became known.
+    Origin {
+        /// Which message gave it (`HOME_POSITION` or `GPS_GLOBAL_ORIGIN`).
+        from: &'static str,
+        /// The origin.
+        origin: Geodetic,
+    },
+}
+
+/// The autopilot as the app knows it (see the module documentation).
+#[derive(Debug, Clone)]
+pub struct AutopilotState {
+    /// HEARTBEAT's safety-armed flag.
+    pub armed: bool,
+    /// HEARTBEAT's custom mode (PX4 main and sub mode).
+    pub custom_mode: u32,
+    /// EXTENDED_SYS_STATE: PX4's land detector says on the ground (assumed until it says
+    /// otherwise: the vehicle starts on the ground).
+    pub landed_on_ground: bool,
+    /// Arrival time of the last HEARTBEAT (shell clock), s.
+    pub last_heartbeat_s: Option<f64>,
+    /// The local NED frame of the autopilot (its origin), once known.
+    pub frame: Option<LocalFrame>,
+    /// Vehicle state from LOCAL_POSITION_NED and ATTITUDE_QUATERNION.
+    pub vehicle: VehicleTelemetry,
+}
+
+/// MAVLink's command result as the handshake's.
+pub fn ack_result(r: c::MavResult) -> AckResult {
+    match r {
+        c::MavResult::MAV_RESULT_ACCEPTED => AckResult::Accepted,
+        c::MavResult::MAV_RESULT_TEMPORARILY_REJECTED => AckResult::TemporarilyRejected,
+        c::MavResult::MAV_RESULT_DENIED => AckResult::Denied,
+        c::MavResult::MAV_RESULT_UNSUPPORTED => AckResult::Unsupported,
+        c::MavResult::MAV_RESULT_IN_PROGRESS => AckResult::InProgress,
+        _ => AckResult::Failed,
+    }
+}
+
+impl AutopilotState {
+    /// Nothing heard yet; `frame` is the configured local origin, if any
+    /// (`app.origin_lat_lon_alt`), else it comes from the autopilot.
+    pub fn new(frame: Option<LocalFrame>) -> Self {
+        Self {
+            armed: false,
+            custom_mode: 0,
+            landed_on_ground: true,
+            last_heartbeat_s: None,
+            frame,
+            vehicle: VehicleTelemetry::default(),
+        }
+    }
+
+    /// Whether the last HEARTBEAT is older than `timeout_s` at shell time `t_s` (or never came).
+    pub fn heartbeat_lost(&self, t_s: f64, timeout_s: f64) -> bool {
+        self.last_heartbeat_s.is_none_or(|t| t_s - t > timeout_s)
+    }
+
+    /// Takes one message from the autopilot, arrived at shell time `t_s`.
+    pub fn on_message(&mut self, t_s: f64, msg: &MavMessage) -> Option<AutopilotEvent> {
+        match msg {
+            MavMessage::HEARTBEAT(h) => {
+                self.last_heartbeat_s = Some(t_s);
+                self.armed = h
+                    .base_mode
+                    .contains(c::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+                self.custom_mode = h.custom_mode;
+                Some(AutopilotEvent::Heartbeat)
+            }
+            MavMessage::LOCAL_POSITION_NED(p) => Some(AutopilotEvent::LocalPosition {
+                t_s: f64::from(p.time_boot_ms) * 1e-3,
+                pose: self.vehicle.on_local_position(p),
+            }),
+            MavMessage::ATTITUDE_QUATERNION(a) => Some(AutopilotEvent::Attitude {
+                t_s: f64::from(a.time_boot_ms) * 1e-3,
+                pose: self.vehicle.on_attitude(a),
+            }),
+            MavMessage::EXTENDED_SYS_STATE(s) => {
+                self.landed_on_ground =
+                    s.landed_state == c::MavLandedState::MAV_LANDED_STATE_ON_GROUND;
+                None
+            }
+            MavMessage::COMMAND_ACK(a) => Some(AutopilotEvent::Ack {
+                command: a.command,
+                result: ack_result(a.result),
+                handshake: match a.command {
+                    c::MavCmd::MAV_CMD_DO_SET_MODE => Some(HandshakeCommand::SetOffboard),
+                    c::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => Some(HandshakeCommand::Arm),
+                    _ => None,
+                },
+            }),
+            MavMessage::HOME_POSITION(h) if self.frame.is_none() => {
+                let home = Geodetic::from_mavlink(h.latitude, h.longitude, h.altitude);
+                let home_local = Vector3::new(f64::from(h.x), f64::from(h.y), f64::from(h.z));
+                let origin = LocalFrame::new(home).to_geodetic(&(-home_local));
+                self.frame = Some(LocalFrame::new(origin));
+                Some(AutopilotEvent::Origin {
+                    from: "HOME_POSITION",
+                    origin,
+                })
+            }
+            MavMessage::GPS_GLOBAL_ORIGIN(g) if self.frame.is_none() => {
+                let origin = Geodetic::from_mavlink(g.latitude, g.longitude, g.altitude);
+                self.frame = Some(LocalFrame::new(origin));
+                Some(AutopilotEvent::Origin {
+                    from: "GPS_GLOBAL_ORIGIN",
+                    origin,
+                })
+            }
+            _ => None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn heartbeat(armed: bool, custom_mode: u32) -> MavMessage {
+        MavMessage::HEARTBEAT(c::HEARTBEAT_DATA {
+            custom_mode,
+            mavtype: c::MavType::MAV_TYPE_QUADROTOR,
+            autopilot: c::MavAutopilot::MAV_AUTOPILOT_PX4,
+            base_mode: if armed {
+                c::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED
+                    | c::MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            } else {
+                c::MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            },
+            system_status: c::MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        })
+    }
+
+    #[test]
+    fn given_heartbeats_then_armed_mode_and_age_follow_the_last_one() {
+        let mut ap = AutopilotState::new(None);
+        assert!(ap.heartbeat_lost(0.0, 1.5));
+        assert_eq!(
+            ap.on_message(1.0, &heartbeat(true, 6 << 16)),
+            Some(AutopilotEvent::Heartbeat)
+        );
+        assert!(ap.armed && ap.custom_mode == 6 << 16);
+        assert!(!ap.heartbeat_lost(2.0, 1.5));
+        assert!(ap.heartbeat_lost(2.6, 1.5));
+        ap.on_message(3.0, &heartbeat(false, 0));
+        assert!(!ap.armed);
+    }
+
+    #[test]
+    fn given_an_ack_then_its_handshake_step_and_result() {
+        let mut ap = AutopilotState::new(None);
+        let ack = |command, result| {
+            MavMessage::COMMAND_ACK(c::COMMAND_ACK_DATA {
+                command,
+                result,
+                ..Default::default()
+            })
+        };
+        assert_eq!(
+            ap.on_message(
+                0.0,
+                &ack(
+                    c::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                    c::MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+                )
+            ),
+            Some(AutopilotEvent::Ack {
+                command: c::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                result: AckResult::TemporarilyRejected,
+                handshake: Some(HandshakeCommand::Arm),
+            })
+        );
+        assert!(matches!(
+            ap.on_message(
+                0.0,
+                &ack(
+                    c::MavCmd::MAV_CMD_REQUEST_MESSAGE,
+                    c::MavResult::MAV_RESULT_ACCEPTED
+                )
+            ),
+            Some(AutopilotEvent::Ack {
+                handshake: None,
+                result: AckResult::Accepted,
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn given_both_origin_messages_then_the_first_one_sets_the_frame() {
+        let mut ap = AutopilotState::new(None);
+        let origin = MavMessage::GPS_GLOBAL_ORIGIN(c::GPS_GLOBAL_ORIGIN_DATA {
+            latitude: 423_613_900,
+            longitude: -710_905_600,
+            altitude: 10_000,
+            ..Default::default()
+        });
+        assert!(matches!(
+            ap.on_message(0.0, &origin),
+            Some(AutopilotEvent::Origin {
+                from: "GPS_GLOBAL_ORIGIN",
+                ..
+            })
+        ));
+        let home = MavMessage::HOME_POSITION(c::HOME_POSITION_DATA {
+            latitude: 0,
+            longitude: 0,
+            ..Default::default()
+        });
+        assert_eq!(ap.on_message(0.1, &home), None);
+        let f = ap.frame.expect("frame");
+        let g = f.to_geodetic(&Vector3::zeros());
+        assert!((g.lat_deg - 42.36139).abs() < 1e-6 && (g.alt_m - 10.0).abs() < 1e-6);
+    }
+}
