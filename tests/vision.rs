@@ -630,10 +630,7 @@ type Observed = Vec<(u32, [[f64; 2]; 4])>;
 
 /// One rendered view `dist_m` behind the plate (sensor noise 2 grey levels), a detector, and
 /// the tags it finds in the full frame.
-fn view_behind(
-    params: &Params,
-    dist_m: f64,
-) -> (RenderedFrame, TagDetector, Observed) {
+fn view_behind(params: &Params, dist_m: f64) -> (RenderedFrame, TagDetector, Observed) {
     let frames = render_shots(params, &shots(&[("b", Shot::behind(dist_m))]), 2.0, None).unwrap();
     let f = frames[0].clone();
     let mut det = TagDetector::new(&params.camera, &params.vision).unwrap();
