@@ -380,22 +380,43 @@ fn given_moving_scenario_when_demo_flies_then_it_lands_within_the_limit() {
     assert_lands("moving");
 }
 
+/// The robustness tests' flight: `dynland-sitl` on the static scenario (seed 0, camera on) and
+/// `dynland fly` against it (60 s limit), in `tmp_dir(name)`, the log `name.mcap`.
+struct StaticFlight {
+    sim: Sim,
+    app: Child,
+    log: PathBuf,
+    app_port: u16,
+}
+
+impl StaticFlight {
+    fn start(name: &str) -> Self {
+        let dir = tmp_dir(name);
+        let params = params_for("static", &dir);
+        let (app_port, cam_port) = (free_udp_port(), free_tcp_port());
+        let sim = Sim::start("static", 0, app_port, Some(cam_port));
+        let log = dir.join(format!("{name}.mcap"));
+        let app = start_fly(
+            &params,
+            app_port,
+            &format!("sitl:127.0.0.1:{cam_port}"),
+            &log,
+            60.0,
+            &dir.join("fly.stderr"),
+        );
+        Self {
+            sim,
+            app,
+            log,
+            app_port,
+        }
+    }
+}
+
 #[test]
 fn given_sitl_killed_mid_flight_then_app_hands_back_and_finishes_the_log() {
     let _g = one_at_a_time();
-    let dir = tmp_dir("kill");
-    let params = params_for("static", &dir);
-    let (app_port, cam_port) = (free_udp_port(), free_tcp_port());
-    let sim = Sim::start("static", 0, app_port, Some(cam_port));
-    let log = dir.join("kill.mcap");
-    let app = start_fly(
-        &params,
-        app_port,
-        &format!("sitl:127.0.0.1:{cam_port}"),
-        &log,
-        60.0,
-        &dir.join("fly.stderr"),
-    );
+    let StaticFlight { sim, app, log, .. } = StaticFlight::start("kill");
     sim.wait_event("\"armed\"", Duration::from_secs(20));
     // Mid-flight: the static flight lands about 5-6 s after arming now.
     std::thread::sleep(Duration::from_secs(3));
@@ -511,19 +532,12 @@ fn noise_thread(
 #[test]
 fn given_garbage_and_spoofed_datagrams_when_flying_then_counted_and_flight_lands() {
     let _g = one_at_a_time();
-    let dir = tmp_dir("garbage");
-    let params = params_for("static", &dir);
-    let (app_port, cam_port) = (free_udp_port(), free_tcp_port());
-    let sim = Sim::start("static", 0, app_port, Some(cam_port));
-    let log = dir.join("garbage.mcap");
-    let app = start_fly(
-        &params,
+    let StaticFlight {
+        sim,
+        app,
+        log,
         app_port,
-        &format!("sitl:127.0.0.1:{cam_port}"),
-        &log,
-        60.0,
-        &dir.join("fly.stderr"),
-    );
+    } = StaticFlight::start("garbage");
     // Seed 0, as the static landing test: seed 1 tipped over at touchdown (tilt > 20 deg) in 2 of
     // 3 runs with the noise and in a plain `dynland demo --scenario static --seed 1` as well: the
     // landing's own margin, not the link's.

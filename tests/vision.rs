@@ -62,6 +62,17 @@ fn errors(p: &mut VisionPipeline, params: &Params, f: &RenderedFrame) -> Option<
     })
 }
 
+/// 1.5 m behind the plate, 0.4 m to the side, rolled 4 deg, pitched -3 deg, yawed 6 deg.
+fn side_tilted_1_5_m() -> Shot {
+    Shot {
+        lateral_m: 0.4,
+        roll_rad: 4f64.to_radians(),
+        pitch_rad: -3f64.to_radians(),
+        yaw_offset_rad: 6f64.to_radians(),
+        ..Shot::behind(1.5)
+    }
+}
+
 #[test]
 fn accurate_at_1_5_m() {
     let params = params();
@@ -69,16 +80,7 @@ fn accurate_at_1_5_m() {
         &params,
         &shots(&[
             ("behind", Shot::behind(1.5)),
-            (
-                "side_tilted",
-                Shot {
-                    lateral_m: 0.4,
-                    roll_rad: 4f64.to_radians(),
-                    pitch_rad: -3f64.to_radians(),
-                    yaw_offset_rad: 6f64.to_radians(),
-                    ..Shot::behind(1.5)
-                },
-            ),
+            ("side_tilted", side_tilted_1_5_m()),
         ]),
         2.0,
         None,
@@ -875,19 +877,7 @@ fn given_a_crop_without_the_tags_or_cutting_one_when_detected_then_the_full_fram
     // so the full frame is searched and the big tag is used.
     let seq = render_shots(
         &params,
-        &shots(&[
-            ("before", Shot::behind(1.5)),
-            (
-                "jump",
-                Shot {
-                    lateral_m: 0.4,
-                    roll_rad: 4f64.to_radians(),
-                    pitch_rad: -3f64.to_radians(),
-                    yaw_offset_rad: 6f64.to_radians(),
-                    ..Shot::behind(1.5)
-                },
-            ),
-        ]),
+        &shots(&[("before", Shot::behind(1.5)), ("jump", side_tilted_1_5_m())]),
         2.0,
         None,
     )

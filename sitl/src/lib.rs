@@ -37,6 +37,7 @@ pub mod platform;
 pub mod px4;
 pub mod quad;
 pub mod scenario;
+pub mod view;
 pub mod wind;
 pub mod world;
 

@@ -526,11 +526,10 @@ mod camera {
     use std::sync::Arc;
     use std::thread;
 
-    use dynland_sitl::camera::{
-        BodyState, CameraConfig, PlatformPose, Renderer, SceneGeometry, TagSpec,
-    };
+    use dynland_sitl::camera::{BodyState, CameraConfig, PlatformPose, Renderer, SceneGeometry};
     use dynland_sitl::link::frames::encode_gray8_frame;
     use dynland_sitl::link::{FrameServer, LinkError};
+    use dynland_sitl::view::{camera_poses, scene_of};
     use dynland_sitl::World;
 
     /// What a frame needs, at its exposure time.
@@ -591,47 +590,6 @@ mod camera {
                 })
             }
         }
-    }
-
-    /// The renderer's scene from the world's platform and tags.
-    pub fn scene_of(world: &World) -> SceneGeometry {
-        let g = world.platform_geometry();
-        SceneGeometry {
-            deck_height_m: g.deck_height_m,
-            deck_length_m: g.deck_length_m,
-            deck_width_m: g.deck_width_m,
-            plate_width_m: g.plate_width_m,
-            plate_height_m: g.plate_height_m,
-            tags: world
-                .tag_layout()
-                .iter()
-                .map(|t| TagSpec {
-                    id: u16::try_from(t.id).unwrap_or(u16::MAX),
-                    size_m: t.size_m,
-                    centre_yz_platform_m: [t.centre_plat_m.y, t.centre_plat_m.z],
-                })
-                .collect(),
-            shading: Default::default(),
-        }
-    }
-
-    fn poses(world: &World) -> (BodyState, PlatformPose) {
-        let q = world.quad_state();
-        let p = world.platform_pose();
-        (
-            BodyState {
-                p_ned_m: q.p_ned_m,
-                q_ned_frd: q.q_ned_frd,
-                v_ned_m_s: q.v_ned_mps,
-                w_frd_rad_s: q.omega_frd_radps,
-            },
-            PlatformPose {
-                p_ned_m: p.p_ned_m,
-                heading_rad: p.heading_rad,
-                v_ned_m_s: p.v_ned_mps,
-                heading_rate_rad_s: p.yaw_rate_radps,
-            },
-        )
     }
 
     impl CameraShell {
@@ -707,7 +665,7 @@ mod camera {
             }
             let k = self.next_frame;
             self.next_frame += 1;
-            let (body, platform) = poses(world);
+            let (body, platform) = camera_poses(world);
             if world.first_tag_visible_s().is_none() {
                 let visible = self
                     .probe

@@ -29,14 +29,14 @@ use crate::lander::{Lander, LanderCommand, LanderError, LanderInput};
 use crate::params::{ControllerVariant, Params};
 use crate::vision::{Frame, PlatformPrior, PoseHistory, VisionError, VisionPipeline};
 use dynland_sitl::camera::{
-    BodyState, CameraConfig, CameraError, PlatformPose as CamPlatformPose, Renderer, SceneGeometry,
-    TagSpec,
+    BodyState, CameraConfig, CameraError, PlatformPose as CamPlatformPose, Renderer,
 };
 use dynland_sitl::link::{encode_v2, parse_datagram};
 use dynland_sitl::px4::{
     GlobalPosition, Px4Config, Px4ConfigError, Px4Emulator, RoverConfig, RoverEmulator, RoverFix,
     VehicleTruth,
 };
+use dynland_sitl::view::{camera_poses, scene_of};
 use dynland_sitl::{AttitudeSetpoint, ContactState, Outcome, Scenario, SitlError, World};
 use mavlink::dialects::common::{self as c, MavMessage};
 use mavlink::MavHeader;
@@ -273,47 +273,6 @@ impl Fnv {
             self.0 = self.0.wrapping_mul(0x0000_0100_0000_01b3);
         }
     }
-}
-
-/// The renderer's scene from the world's platform and tags (as the simulator's camera shell).
-pub fn scene_of(world: &World) -> SceneGeometry {
-    let g = world.platform_geometry();
-    SceneGeometry {
-        deck_height_m: g.deck_height_m,
-        deck_length_m: g.deck_length_m,
-        deck_width_m: g.deck_width_m,
-        plate_width_m: g.plate_width_m,
-        plate_height_m: g.plate_height_m,
-        tags: world
-            .tag_layout()
-            .iter()
-            .map(|t| TagSpec {
-                id: u16::try_from(t.id).unwrap_or(u16::MAX),
-                size_m: t.size_m,
-                centre_yz_platform_m: [t.centre_plat_m.y, t.centre_plat_m.z],
-            })
-            .collect(),
-        shading: Default::default(),
-    }
-}
-
-fn camera_poses(world: &World) -> (BodyState, CamPlatformPose) {
-    let q = world.quad_state();
-    let p = world.platform_pose();
-    (
-        BodyState {
-            p_ned_m: q.p_ned_m,
-            q_ned_frd: q.q_ned_frd,
-            v_ned_m_s: q.v_ned_mps,
-            w_frd_rad_s: q.omega_frd_radps,
-        },
-        CamPlatformPose {
-            p_ned_m: p.p_ned_m,
-            heading_rad: p.heading_rad,
-            v_ned_m_s: p.v_ned_mps,
-            heading_rate_rad_s: p.yaw_rate_radps,
-        },
-    )
 }
 
 fn truth_of(world: &World, origin: &dynland_sitl::GeodeticOrigin) -> VehicleTruth {
