@@ -630,6 +630,16 @@ fn file_source_reads_a_video_then_ends() {
 /// Tag ids with their corners, sorted by id.
 type Observed = Vec<(u32, [[f64; 2]; 4])>;
 
+/// A 200 x 400 px crop whose left edge runs through the centre of tag 0 (the big one) of `full`.
+fn crop_through_big_tag(full: &Observed) -> PixelRect {
+    let big = full.iter().find(|t| t.0 == 0).unwrap().1;
+    let (u_mid, v_mid) = (
+        big.iter().map(|p| p[0]).sum::<f64>() / 4.0,
+        big.iter().map(|p| p[1]).sum::<f64>() / 4.0,
+    );
+    PixelRect::covering(u_mid, v_mid - 200.0, u_mid + 200.0, v_mid + 200.0, 640, 480).unwrap()
+}
+
 /// One rendered view `dist_m` behind the plate (sensor noise 2 grey levels), a detector, and
 /// the tags it finds in the full frame.
 fn view_behind(params: &Params, dist_m: f64) -> (RenderedFrame, TagDetector, Observed) {
@@ -821,13 +831,7 @@ fn given_a_crop_without_the_tags_or_cutting_one_when_detected_then_the_full_fram
     assert!(counts.roi.is_some() && counts.full_frame, "{counts:?}");
 
     // A crop through the middle of the big tag: the tag is cut, the full frame is searched.
-    let big = full.iter().find(|t| t.0 == 0).unwrap().1;
-    let (u_mid, v_mid) = (
-        big.iter().map(|p| p[0]).sum::<f64>() / 4.0,
-        big.iter().map(|p| p[1]).sum::<f64>() / 4.0,
-    );
-    let through =
-        PixelRect::covering(u_mid, v_mid - 200.0, u_mid + 200.0, v_mid + 200.0, 640, 480).unwrap();
+    let through = crop_through_big_tag(&full);
     let (tags, counts) = det.detect_in(&f.frame, Some(through)).unwrap();
     assert_eq!(observations(tags), full);
     assert!(counts.full_frame, "{counts:?}");
@@ -939,13 +943,7 @@ fn given_a_gate_crop_when_detected_then_only_the_crop_is_searched_unless_a_tag_i
     assert!(tags.is_empty());
     assert!(counts.gate_crop && !counts.full_frame, "{counts:?}");
     // A crop through the middle of the big tag: it may be cut, the full frame is searched.
-    let big = full.iter().find(|t| t.0 == 0).unwrap().1;
-    let (u_mid, v_mid) = (
-        big.iter().map(|p| p[0]).sum::<f64>() / 4.0,
-        big.iter().map(|p| p[1]).sum::<f64>() / 4.0,
-    );
-    let through =
-        PixelRect::covering(u_mid, v_mid - 200.0, u_mid + 200.0, v_mid + 200.0, 640, 480).unwrap();
+    let through = crop_through_big_tag(&full);
     let (tags, counts) = det.detect_in_only(&f.frame, through).unwrap();
     assert_eq!(observations(tags), full);
     assert!(counts.full_frame, "{counts:?}");
