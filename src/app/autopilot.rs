@@ -65,6 +65,23 @@ pub struct AutopilotState {
     pub frame: Option<LocalFrame>,
     /// Vehicle state from LOCAL_POSITION_NED and ATTITUDE_QUATERNION.
     pub vehicle: VehicleTelemetry,
+    /// When the origin was last requested (shell clock), s.
+    origin_requested_s: Option<f64>,
+}
+
+/// Time between two requests for the origin messages, s.
+pub const ORIGIN_REQUEST_PERIOD_S: f64 = 1.0;
+
+/// REQUEST_MESSAGE for HOME_POSITION (242) and GPS_GLOBAL_ORIGIN (49) to `ap_sysid`.
+pub fn origin_requests(ap_sysid: u8) -> [MavMessage; 2] {
+    [49.0, 242.0].map(|id| {
+        super::link::command_long(
+            ap_sysid,
+            c::MavCmd::MAV_CMD_REQUEST_MESSAGE,
+            0,
+            [id, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        )
+    })
 }
 
 /// MAVLink's command result as the handshake's.
@@ -90,7 +107,23 @@ impl AutopilotState {
             last_heartbeat_s: None,
             frame,
             vehicle: VehicleTelemetry::default(),
+            origin_requested_s: None,
         }
+    }
+
+    /// Whether to send [`origin_requests`] now (shell time `t_s`): the origin is unknown, the
+    /// link is `ready`, and the last request is older than [`ORIGIN_REQUEST_PERIOD_S`]; records
+    /// the request.
+    pub fn origin_request_due(&mut self, t_s: f64, ready: bool) -> bool {
+        let due = self.frame.is_none()
+            && ready
+            && self
+                .origin_requested_s
+                .is_none_or(|t| t_s - t > ORIGIN_REQUEST_PERIOD_S);
+        if due {
+            self.origin_requested_s = Some(t_s);
+        }
+        due
     }
 
     /// Whether the last HEARTBEAT is older than `timeout_s` at shell time `t_s` (or never came).
@@ -227,6 +260,22 @@ mod tests {
                 ..
             })
         ));
+    }
+
+    #[test]
+    fn given_no_origin_then_it_is_requested_once_a_second_while_the_link_is_ready() {
+        let mut ap = AutopilotState::new(None);
+        assert!(!ap.origin_request_due(0.0, false));
+        assert!(ap.origin_request_due(0.1, true));
+        assert!(!ap.origin_request_due(0.5, true));
+        assert!(ap.origin_request_due(1.2, true));
+        ap.frame = Some(LocalFrame::new(Geodetic {
+            lat_deg: 0.0,
+            lon_deg: 0.0,
+            alt_m: 0.0,
+        }));
+        assert!(!ap.origin_request_due(5.0, true));
+        assert_eq!(origin_requests(1).len(), 2);
     }
 
     #[test]

@@ -12,13 +12,13 @@
 //! hands the vehicle back to PX4's hold or land mode, so the autopilot flies it when the app
 //! cannot. The log is flushed on every exit path.
 
-use super::autopilot::{AutopilotEvent, AutopilotState};
+use super::autopilot::{origin_requests, AutopilotEvent, AutopilotState};
 use super::clock::AutopilotClock;
 use super::link::{self, classify, LinkCounters, Sender};
 use super::mission::{
     command_message, Mission, MissionCommand, MissionEnd, MissionPhase, MissionSetpoint,
 };
-use crate::estimation::{MeasurementSource, PlatformMeasurement, UpdateOutcome};
+use crate::estimation::{MeasurementSource, PlatformEstimate, PlatformMeasurement, UpdateOutcome};
 use crate::fsm::FlightState;
 use crate::geo::{Geodetic, LocalFrame};
 use crate::lander::{Lander, LanderCommand, LanderError, LanderInput};
@@ -28,7 +28,7 @@ use crate::params::{ControllerVariant, Params};
 use crate::vision::worker::{VisionEvent, VisionWorker};
 use crate::vision::PlatformPrior;
 use crate::vision::VehiclePose;
-use mavlink::dialects::common::{self as c, MavMessage};
+use mavlink::dialects::common::MavMessage;
 use mavlink::MavHeader;
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::Serialize;
@@ -339,7 +339,7 @@ impl Shell {
             // The platform estimate follows the ground vehicle's GPS before the flight.
             self.lander.observe_gps(now, &mut self.pending);
             self.log_outcomes(now);
-            self.push_prior(now);
+            self.push_prior(self.lander.ekf().estimate_at(now));
         }
         let step = self
             .mission
@@ -392,14 +392,9 @@ impl Shell {
     }
 
     /// Gives the vision worker's view gate the newest platform estimate.
-    fn push_prior(&self, now: f64) {
+    fn push_prior(&self, estimate: Option<PlatformEstimate>) {
         if let Some(w) = self.vision.as_ref() {
-            w.push_prior(
-                self.lander
-                    .ekf()
-                    .estimate_at(now)
-                    .map(|e| PlatformPrior::from_estimate(&e)),
-            );
+            w.push_prior(estimate.map(|e| PlatformPrior::from_estimate(&e)));
         }
     }
 
@@ -448,7 +443,8 @@ impl Shell {
         let solve_us = t_solve.elapsed().as_secs_f64() * 1e6;
         self.pending = measurements;
         self.pending.clear();
-        self.push_prior(now);
+        // The lander's own estimate at `now` (after this tick's fusion).
+        self.push_prior(out.platform);
         self.log_outcomes(now);
         if let Some(tr) = out.transition {
             let text = format!("{:.3} s: {} -> {}: {}", tr.t_s, tr.from, tr.to, tr.reason);
@@ -699,7 +695,6 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
     let deadline = tokio::time::sleep(Duration::from_secs_f64(opts.time_limit_s));
     tokio::pin!(deadline);
     let mut sigterm = signal_term();
-    let mut requested_at: Option<f64> = None;
     loop {
         if sh.mission.phase() == MissionPhase::Done {
             break;
@@ -716,19 +711,11 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
             }
             _ = tick.tick() => {
                 sh.tick().await;
-                if sh.ap.frame.is_none() && sh.peer.is_some() {
-                    let local = sh.local_s();
-                    if requested_at.is_none_or(|t| local - t > 1.0) {
-                        requested_at = Some(local);
-                        for id in [49.0, 242.0] {
-                            let m = link::command_long(
-                                sh.ap_sysid,
-                                c::MavCmd::MAV_CMD_REQUEST_MESSAGE,
-                                0,
-                                [id, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-                            );
-                            sh.send(&m).await;
-                        }
+                let local = sh.local_s();
+                let ready = sh.peer.is_some();
+                if sh.ap.origin_request_due(local, ready) {
+                    for m in origin_requests(sh.ap_sysid) {
+                        sh.send(&m).await;
                     }
                 }
             }

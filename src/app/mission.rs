@@ -105,6 +105,27 @@ pub enum MissionEnd {
     },
 }
 
+impl MissionEnd {
+    /// Its name in reports: `landed`, `handshake_failed`, `handed_back`.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            MissionEnd::Landed => "landed",
+            MissionEnd::HandshakeFailed { .. } => "handshake_failed",
+            MissionEnd::HandedBack { .. } => "handed_back",
+        }
+    }
+
+    /// Why, when it did not land.
+    pub fn reason(&self) -> Option<&str> {
+        match self {
+            MissionEnd::Landed => None,
+            MissionEnd::HandshakeFailed { reason } | MissionEnd::HandedBack { reason } => {
+                Some(reason)
+            }
+        }
+    }
+}
+
 /// What one [`Mission::update`] asks of the shell.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MissionStep {

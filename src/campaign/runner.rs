@@ -19,7 +19,7 @@
 //! differ from the networked pair. The detector's processing time is modelled by delivering
 //! each measurement `vision_latency_s` after its exposure.
 
-use crate::app::autopilot::{AutopilotEvent, AutopilotState};
+use crate::app::autopilot::{origin_requests, AutopilotEvent, AutopilotState};
 use crate::app::link::{self, classify, LinkCounters, Sender};
 use crate::app::mission::{command_message, Mission, MissionEnd, MissionPhase, MissionSetpoint};
 use crate::estimation::PlatformMeasurement;
@@ -38,7 +38,7 @@ use dynland_sitl::px4::{
 };
 use dynland_sitl::view::{camera_poses, scene_of};
 use dynland_sitl::{AttitudeSetpoint, ContactState, Outcome, Scenario, SitlError, World};
-use mavlink::dialects::common::{self as c, MavMessage};
+use mavlink::dialects::common::MavMessage;
 use mavlink::MavHeader;
 use nalgebra::{UnitQuaternion, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
@@ -308,7 +308,6 @@ struct App {
     counters: LinkCounters,
     /// The autopilot from its messages (as `fly.rs`).
     ap: AutopilotState,
-    home_requested_s: Option<f64>,
     pending: Vec<PlatformMeasurement>,
     poses: PoseHistory,
     end_reason: Option<(String, Option<String>)>,
@@ -345,7 +344,6 @@ impl App {
             buf: Vec::with_capacity(300),
             counters: LinkCounters::default(),
             ap: AutopilotState::new(frame),
-            home_requested_s: None,
             pending: Vec::with_capacity(64),
             poses: PoseHistory::new(params.vision.pose_history_len, params.vision.max_pose_gap_s),
             end_reason: None,
@@ -449,28 +447,15 @@ impl App {
     }
 
     fn finish(&mut self, end: MissionEnd) {
-        self.end_reason = Some(match end {
-            MissionEnd::Landed => ("landed".into(), None),
-            MissionEnd::HandshakeFailed { reason } => ("handshake_failed".into(), Some(reason)),
-            MissionEnd::HandedBack { reason } => ("handed_back".into(), Some(reason)),
-        });
+        self.end_reason = Some((end.kind().to_string(), end.reason().map(str::to_string)));
     }
 
     /// One control tick at `now` (the fly shell's `tick`).
     fn tick(&mut self, now: f64, out: &mut VecDeque<Vec<u8>>) {
         let ap = self.params.app.autopilot_sysid;
-        if self.ap.frame.is_none()
-            && self.ap.last_heartbeat_s.is_some()
-            && self.home_requested_s.is_none_or(|t| now - t > 1.0)
-        {
-            self.home_requested_s = Some(now);
-            for id in [49.0, 242.0] {
-                let m = link::command_long(
-                    ap,
-                    c::MavCmd::MAV_CMD_REQUEST_MESSAGE,
-                    0,
-                    [id, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
-                );
+        let ready = self.ap.last_heartbeat_s.is_some();
+        if self.ap.origin_request_due(now, ready) {
+            for m in origin_requests(ap) {
                 self.send(out, &m);
             }
         }
