@@ -15,9 +15,7 @@
 use super::autopilot::{origin_requests, AutopilotEvent, AutopilotState};
 use super::clock::AutopilotClock;
 use super::link::{self, classify, LinkCounters, Sender};
-use super::mission::{
-    command_message, Mission, MissionCommand, MissionEnd, MissionPhase, MissionSetpoint,
-};
+use super::mission::{command_message, Mission, MissionEnd, MissionPhase, MissionSetpoint};
 use crate::estimation::{MeasurementSource, PlatformEstimate, PlatformMeasurement, UpdateOutcome};
 use crate::fsm::FlightState;
 use crate::geo::{Geodetic, LocalFrame};
@@ -360,9 +358,7 @@ impl Shell {
             MissionSetpoint::Fly => self.fly_tick(now, local).await,
         }
         if let Some(cmd) = step.command {
-            if let MissionCommand::Handshake(c) = cmd {
-                self.event("handshake", format!("sending {c:?}"));
-            }
+            // (the mission's events above already say which handshake step is sent)
             let msg = command_message(self.ap_sysid, cmd);
             self.send(&msg).await;
         }

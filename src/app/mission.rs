@@ -426,6 +426,9 @@ mod tests {
                 MissionSetpoint::Idle | MissionSetpoint::Fly
             ));
             if let Some(MissionCommand::Handshake(cmd)) = s.command {
+                // Logged once, by the mission.
+                let sending = format!("sending {cmd:?}");
+                assert_eq!(s.events.iter().filter(|e| e.1 == sending).count(), 1);
                 let ev = AutopilotEvent::Ack {
                     command: match cmd {
                         HandshakeCommand::SetOffboard => c::MavCmd::MAV_CMD_DO_SET_MODE,
