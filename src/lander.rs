@@ -241,20 +241,21 @@ impl Lander {
     }
 
     /// Before the flight (the shells' OFFBOARD handshake): fuses the ground vehicle's GPS fixes
-    /// among `measurements` (oldest first) so that the platform estimate is ready at take-off,
-    /// and removes them; vision measurements stay for the flight's first [`Self::update`] (the
-    /// time since the first detection counts from a detection in flight). The outcomes are in
-    /// [`Self::last_outcomes`].
+    /// among `measurements` (oldest first) so that the platform estimate is ready at take-off
+    /// (and the vision's view gate has a prior), and removes them; vision measurements stay
+    /// queued for the flight's first [`Self::update`]. The outcomes are in
+    /// [`Self::last_outcomes`] (up to 64 of them).
     pub fn observe_gps(&mut self, now_s: f64, measurements: &mut Vec<PlatformMeasurement>) {
         self.outcomes.clear();
         measurements.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
         for m in measurements
             .iter()
             .filter(|m| m.source == MeasurementSource::Gps)
-            .take(OUTCOMES_CAPACITY)
         {
             let out = self.ekf.update(now_s, m);
-            self.outcomes.push((*m, out));
+            if self.outcomes.len() < OUTCOMES_CAPACITY {
+                self.outcomes.push((*m, out));
+            }
         }
         measurements.retain(|m| m.source != MeasurementSource::Gps);
     }
