@@ -25,10 +25,6 @@ use crate::params::{ControllerVariant, LandingStrategy, Params};
 use crate::planning::{KinematicState, PlanError, PlanInput, PlanMode, Planner, PlannerStatus};
 use nalgebra::{UnitQuaternion, Vector3};
 
-/// Track the plan's own state as the next x0 when the vehicle is this close to it, m.
-const CONTINUITY_POS_M: f64 = 0.35;
-/// ... and this close in velocity, m/s.
-const CONTINUITY_VEL_MPS: f64 = 0.7;
 /// Below this horizontal distance to P the yaw setpoint is the platform heading, m.
 const YAW_NEAR_M: f64 = 1.0;
 /// Most measurements kept per tick for the log.
@@ -489,13 +485,17 @@ impl Lander {
     ) -> ReplanEvent {
         // x0: the plan's own state when the vehicle tracks it (continuous reference), else the
         // measured state with the plan's acceleration (or zero).
+        let (pos_m, vel_mps) = (
+            self.params.planner.replan_continuity_pos_m,
+            self.params.planner.replan_continuity_vel_mps,
+        );
         let from_plan = self
             .planner
             .trajectory()
             .and_then(|t| t.sample(now_s))
             .filter(|s| {
-                (s.p_ned_m - v.p_ned_m).norm() < CONTINUITY_POS_M
-                    && (s.v_ned_mps - v.v_ned_mps).norm() < CONTINUITY_VEL_MPS
+                (s.p_ned_m - v.p_ned_m).norm() < pos_m
+                    && (s.v_ned_mps - v.v_ned_mps).norm() < vel_mps
             });
         let x0 = match from_plan {
             Some(s) => KinematicState {

@@ -216,6 +216,11 @@ pub struct PlannerParams {
     pub latency_s: f64,
     /// Landing: below this UAV-target distance the objective switches to minimum time, m.
     pub min_time_switch_distance_m: f64,
+    /// A replan starts from the previous plan's state (a continuous reference) while the vehicle
+    /// is this close to it; farther, from the vehicle's measured state, m.
+    pub replan_continuity_pos_m: f64,
+    /// ... and this close to it in velocity, m/s.
+    pub replan_continuity_vel_mps: f64,
     /// Landing strategy: `direct` (paper) or `hover_then_descend` (baseline).
     pub strategy: LandingStrategy,
     /// Hover-then-descend: station height above the deck, m.
@@ -460,6 +465,9 @@ pub struct VisionParams {
     /// factor times the best one's, the pose counts as ambiguous and is kept only if exactly
     /// one of the two solutions is level and faces the camera.
     pub ambiguity_ratio: f64,
+    /// Planar ambiguity with both solutions level and facing the camera: merge them into one
+    /// measurement (mean, covariance widened by their spread) instead of rejecting the frame.
+    pub ambiguity_merge: bool,
     /// The platform must be level within this angle in NED (file key `max_platform_tilt_deg`).
     #[serde(rename = "max_platform_tilt_deg", deserialize_with = "deg_to_rad")]
     pub max_platform_tilt_rad: f64,
@@ -823,6 +831,16 @@ impl Params {
             "planner.min_time_switch_distance_m",
             p.min_time_switch_distance_m,
             50.0,
+        )?;
+        nonneg(
+            "planner.replan_continuity_pos_m",
+            p.replan_continuity_pos_m,
+            10.0,
+        )?;
+        nonneg(
+            "planner.replan_continuity_vel_mps",
+            p.replan_continuity_vel_mps,
+            10.0,
         )?;
 
         let e = &self.ekf;

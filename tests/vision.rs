@@ -1087,3 +1087,83 @@ fn given_the_bench_search_views_then_no_bundle_tag_is_seen_and_both_decimations_
         );
     }
 }
+
+/// Head-on views (camera level, at the big tag's height, as the truck's) from 2.5 to 5 m,
+/// straight behind and 0.3 m to the side: the frames where both planar solutions can be level
+/// and face the camera.
+fn head_on_views(params: &Params) -> Vec<RenderedFrame> {
+    let mut list = Vec::new();
+    for d in [2.5, 3.0, 3.5, 4.0, 4.5, 5.0] {
+        for lat in [0.0, 0.3] {
+            list.push((
+                format!("{d} m, {lat} m aside"),
+                Shot {
+                    lateral_m: lat,
+                    ..Shot::behind(d)
+                },
+            ));
+        }
+    }
+    render_shots(params, &list, 2.0, None).unwrap()
+}
+
+#[test]
+fn given_head_on_views_when_both_planar_solutions_pass_then_merged_measurements_cover_the_truth() {
+    // Given the frames that the reject policy drops as ambiguous
+    let mut merge = params();
+    merge.camera.mount_pitch_down_rad = 0.0;
+    let mut reject = merge.clone();
+    reject.vision.ambiguity_merge = false;
+    let frames = head_on_views(&reject);
+    let mut p = VisionPipeline::new(&reject).unwrap();
+    let ambiguous: Vec<&RenderedFrame> = frames
+        .iter()
+        .filter(|f| {
+            let st = run(&mut p, &reject, f).status;
+            eprintln!(
+                "{}: {:?} rms {:.3} alt {:.3} tilt {:.1}",
+                f.label,
+                st.outcome,
+                st.reproj_rms_px,
+                st.alt_reproj_rms_px,
+                st.tilt_rad.to_degrees()
+            );
+            st.outcome == VisionOutcome::RejectedAmbiguous
+        })
+        .collect();
+    assert!(
+        ambiguous.len() >= 3,
+        "the views must exercise the ambiguity: {} of {} rejected",
+        ambiguous.len(),
+        frames.len()
+    );
+    // When the merge policy processes them
+    assert!(merge.vision.ambiguity_merge, "the default merges");
+    let mut p = VisionPipeline::new(&merge).unwrap();
+    for f in ambiguous {
+        let out = run(&mut p, &merge, f);
+        // Then each is measured, flagged, and its error lies within 3 sigma of its covariance
+        // (the spread of the two solutions is in it; 3 sigma: a Gaussian bound, not a fit)
+        assert_eq!(out.status.outcome, VisionOutcome::Measured, "{}", f.label);
+        assert!(out.status.ambiguity_merged, "{}", f.label);
+        let m = out.measurement.unwrap();
+        let d = m.p_ne_m - f.platform_p_ned_m.xy();
+        let nis = (d.transpose() * m.cov_p_m2.try_inverse().unwrap() * d)[(0, 0)];
+        let dh = dynland::estimation::wrap_pi(m.heading_rad.unwrap() - f.platform_heading_rad);
+        eprintln!(
+            "{}: position error {:.3} m (sigma {:.3}), heading error {:.2} deg (sigma {:.2})",
+            f.label,
+            d.norm(),
+            m.cov_p_m2.trace().sqrt(),
+            dh.to_degrees(),
+            m.var_heading_rad2.sqrt().to_degrees()
+        );
+        assert!(nis < 9.0, "{}: position NIS {nis}", f.label);
+        assert!(
+            dh.abs() < 3.0 * m.var_heading_rad2.sqrt(),
+            "{}: heading error {} deg",
+            f.label,
+            dh.to_degrees()
+        );
+    }
+}

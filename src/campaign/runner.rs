@@ -754,6 +754,9 @@ pub fn run_one(
                 if st.counts.at_border > 0 {
                     key.push_str("+at_border");
                 }
+                if st.ambiguity_merged {
+                    key.push_str("+merged");
+                }
                 *visible_frame_outcomes.entry(key).or_insert(0) += 1;
             }
             if let (Some(m), Some(p)) = (

@@ -62,8 +62,11 @@
 //! - planar ambiguity: IPPE returns the two solutions of the planar pose; the best is kept if
 //!   it is level (platform z within `vision.max_platform_tilt_deg` of NED down) and the camera is
 //!   behind the plate (sees its back face). If the other solution's error is within
-//!   `vision.ambiguity_ratio` of the best's, the frame is used only when exactly one of the two
-//!   passes those tests; otherwise it is rejected as ambiguous.
+//!   `vision.ambiguity_ratio` of the best's, the frame is used when exactly one of the two
+//!   passes those tests; when both pass (seen nearly head-on: the same position, headings apart
+//!   by about twice the bearing off the plate's normal) and `vision.ambiguity_merge` is set, both
+//!   are refined and merged into one measurement, an equal-weight mixture collapsed to its mean
+//!   and covariance (the spread widens it); otherwise the frame is rejected as ambiguous.
 //!
 //! # Covariance model
 //! With J the 2N x 6 Jacobian of the reprojected corners with respect to `[rvec, tvec]`

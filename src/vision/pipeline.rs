@@ -88,6 +88,9 @@ pub struct VisionStatus {
     pub reproj_rms_px: f64,
     /// RMS reprojection error of the other planar solution, px (NaN without one).
     pub alt_reproj_rms_px: f64,
+    /// Both planar solutions passed the level and facing tests and were merged into one
+    /// measurement (`vision.ambiguity_merge`).
+    pub ambiguity_merged: bool,
     /// Camera to P distance, m (NaN without a pose).
     pub range_m: f64,
     /// Platform tilt from level in NED, rad (NaN without a vehicle pose).
@@ -426,6 +429,7 @@ impl VisionPipeline {
             outlier_ids: Vec::new(),
             reproj_rms_px: f64::NAN,
             alt_reproj_rms_px: f64::NAN,
+            ambiguity_merged: false,
             range_m: f64::NAN,
             tilt_rad: f64::NAN,
             detect_us: 0.0,
@@ -586,6 +590,9 @@ impl VisionPipeline {
                 (true, false, _) => best,
                 (true, true, false) => best,
                 (false, true, true) => alt,
+                (true, true, true) if v.ambiguity_merge => {
+                    return self.merge_ambiguous(t_exposure_s, &best, &alt, &vehicle, status);
+                }
                 (true, true, true) | (false, false, true) => {
                     status.outcome = VisionOutcome::RejectedAmbiguous;
                     status.reproj_rms_px = best.pose.reproj_rms_px;
@@ -607,9 +614,59 @@ impl VisionPipeline {
             status.tilt_rad = best.tilt_rad;
             return Ok(None);
         };
+        self.measure(t_exposure_s, &chosen, &vehicle, status)
+    }
+
+    /// Both planar solutions are level, face the camera and fit about as well: each is refined
+    /// and measured, and the two are merged as an equal-weight Gaussian mixture collapsed to its
+    /// mean and covariance, `p = (p₁ + p₂)/2`, `Σ = (Σ₁ + Σ₂)/2 + Δp Δpᵀ/4` (heading likewise, on
+    /// the circle). Seen nearly head-on the two solutions share the position and differ in
+    /// heading by about twice the bearing off the plate's normal, so the merge keeps the
+    /// position and widens the heading by half the split. One solution rejected after
+    /// refinement: the other alone.
+    fn merge_ambiguous(
+        &mut self,
+        t_exposure_s: f64,
+        best: &Candidate,
+        alt: &Candidate,
+        vehicle: &VehiclePose,
+        status: &mut VisionStatus,
+    ) -> Result<Option<(PlatformMeasurement, PlatformFix)>, VisionError> {
+        let first = self.measure(t_exposure_s, best, vehicle, status)?;
+        let first_status = status.clone();
+        let second = self.measure(t_exposure_s, alt, vehicle, status)?;
+        match (first, second) {
+            (Some((m1, f1)), Some((m2, f2))) => {
+                *status = first_status;
+                status.ambiguity_merged = true;
+                Ok(Some(merge_measurements(&m1, &f1, &m2, &f2)))
+            }
+            (Some(one), None) => {
+                *status = first_status;
+                Ok(Some(one))
+            }
+            (None, Some(one)) => Ok(Some(one)),
+            (None, None) => {
+                *status = first_status;
+                Ok(None)
+            }
+        }
+    }
+
+    /// Refines a chosen planar solution and turns it into the EKF measurement, or rejects it
+    /// (reprojection, geometry) and says why in `status`.
+    fn measure(
+        &mut self,
+        t_exposure_s: f64,
+        chosen: &Candidate,
+        vehicle: &VehiclePose,
+        status: &mut VisionStatus,
+    ) -> Result<Option<(PlatformMeasurement, PlatformFix)>, VisionError> {
+        let v = &self.vision;
+        let ok = |c: &Candidate| c.facing && c.tilt_rad <= v.max_platform_tilt_rad;
         let refined = self.pnp.refine(&chosen.pose)?;
         self.last_best = refined;
-        let c = self.candidate(&refined, &vehicle);
+        let c = self.candidate(&refined, vehicle);
         status.reproj_rms_px = c.pose.reproj_rms_px;
         status.range_m = c.pose.t_cam_platform_m.norm();
         status.tilt_rad = c.tilt_rad;
@@ -653,6 +710,37 @@ impl VisionPipeline {
     }
 }
 
+/// The equal-weight mixture of two measurements of one frame, collapsed to one Gaussian (see
+/// `BundlePipeline::merge_ambiguous`). The fix keeps the first's camera pose (the crop tracker
+/// needs the image position, which both share).
+fn merge_measurements(
+    m1: &PlatformMeasurement,
+    f1: &PlatformFix,
+    m2: &PlatformMeasurement,
+    f2: &PlatformFix,
+) -> (PlatformMeasurement, PlatformFix) {
+    let d = m2.p_ne_m - m1.p_ne_m;
+    let cov_p_m2 = (m1.cov_p_m2 + m2.cov_p_m2) * 0.5 + d * d.transpose() * 0.25;
+    let half_split = wrap_pi(f2.heading_rad - f1.heading_rad) * 0.5;
+    let heading_rad = wrap_pi(f1.heading_rad + half_split);
+    let var_heading_rad2 =
+        (m1.var_heading_rad2 + m2.var_heading_rad2) * 0.5 + half_split * half_split;
+    let m = PlatformMeasurement {
+        p_ne_m: m1.p_ne_m + d * 0.5,
+        heading_rad: Some(heading_rad),
+        cov_p_m2,
+        var_heading_rad2,
+        ..*m1
+    };
+    let fix = PlatformFix {
+        p_ned_m: (f1.p_ned_m + f2.p_ned_m) * 0.5,
+        heading_rad,
+        tilt_rad: 0.5 * (f1.tilt_rad + f2.tilt_rad),
+        camera_pose: f1.camera_pose,
+    };
+    (m, fix)
+}
+
 /// Yaw of platform x from north towards east, rad in (−π, π].
 fn heading_of(r_ned_platform: &Rotation3<f64>) -> f64 {
     wrap_pi(r_ned_platform[(1, 0)].atan2(r_ned_platform[(0, 0)]))
@@ -693,4 +781,60 @@ fn measurement_covariance(
 /// The yaw-only attitude `q_ned_frd` of a level body heading `yaw_rad` (test and bench helper).
 pub fn level_attitude(yaw_rad: f64) -> UnitQuaternion<f64> {
     UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_rad)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn measurement(p_ne_m: Vector2<f64>, heading_rad: f64) -> (PlatformMeasurement, PlatformFix) {
+        let m = PlatformMeasurement {
+            t_s: 1.0,
+            source: MeasurementSource::Vision,
+            p_ne_m,
+            heading_rad: Some(heading_rad),
+            cov_p_m2: Matrix2::identity() * 1e-4,
+            var_heading_rad2: 1e-4,
+        };
+        let fix = PlatformFix {
+            p_ned_m: Vector3::new(p_ne_m.x, p_ne_m.y, -0.4),
+            heading_rad,
+            tilt_rad: 0.0,
+            camera_pose: CameraPose {
+                rvec: Vector3::zeros(),
+                t_cam_platform_m: Vector3::new(0.0, 0.0, 3.0),
+                reproj_rms_px: 0.3,
+            },
+        };
+        (m, fix)
+    }
+
+    #[test]
+    fn given_two_solutions_when_merged_then_mean_and_covariance_of_the_mixture() {
+        // Given two solutions 2 cm apart north whose headings straddle ±π
+        let (m1, f1) = measurement(Vector2::new(1.0, 2.0), 3.1);
+        let (m2, f2) = measurement(Vector2::new(1.02, 2.0), -3.1);
+        // When merged
+        let (m, f) = merge_measurements(&m1, &f1, &m2, &f2);
+        // Then the mean, the spread added to the covariance, the circular mean of the headings
+        assert!((m.p_ne_m - Vector2::new(1.01, 2.0)).norm() < 1e-12);
+        assert!((m.cov_p_m2[(0, 0)] - (1e-4 + 1e-4)).abs() < 1e-12);
+        assert!((m.cov_p_m2[(1, 1)] - 1e-4).abs() < 1e-12);
+        let h = m.heading_rad.unwrap_or(f64::NAN);
+        assert!(wrap_pi(h - std::f64::consts::PI).abs() < 1e-12, "{h}");
+        let half = std::f64::consts::PI - 3.1;
+        assert!((m.var_heading_rad2 - (1e-4 + half * half)).abs() < 1e-12);
+        assert_eq!(f.heading_rad, h);
+        assert_eq!(m.t_s, 1.0);
+    }
+
+    #[test]
+    fn given_equal_solutions_when_merged_then_unchanged() {
+        let (m1, f1) = measurement(Vector2::new(-4.0, 0.5), 0.3);
+        let (m, f) = merge_measurements(&m1, &f1, &m1, &f1);
+        assert_eq!(m.p_ne_m, m1.p_ne_m);
+        assert!((m.cov_p_m2 - m1.cov_p_m2).norm() < 1e-18);
+        assert!((m.var_heading_rad2 - m1.var_heading_rad2).abs() < 1e-18);
+        assert!((f.heading_rad - 0.3).abs() < 1e-15);
+    }
 }
