@@ -433,10 +433,12 @@ impl Lander {
     }
 
     /// The touchdown tilt limit when the vehicle is in the touchdown zone: centre of mass less
-    /// than `control.touchdown_zone_height_m` above the deck and within
-    /// `control.touchdown_zone_radius_m` (horizontally) of the touchdown point.
+    /// than `control.touchdown_zone_height_m` (h_z) above the deck and within
+    /// `control.touchdown_zone_radius_m` (horizontally) of the touchdown point. At height h it is
+    /// θ_td + (θ_max − θ_td) clamp((h − h_f) / (h_z − h_f), 0, 1), h_f =
+    /// `control.touchdown_full_limit_height_m`: the vehicle still leans into the wind at the top
+    /// of the zone and is level enough by the time its feet can reach the deck.
     fn touchdown_tilt_limit(&self, v: &VehicleState, pf: &PlatformEstimate) -> Option<f64> {
-        let c = &self.params.control;
         let height_m = -v.p_ned_m.z - self.params.platform.deck_height_m;
         let touchdown = crate::planning::landing_target(
             &self.params.planner,
@@ -445,8 +447,12 @@ impl Lander {
             0.0,
         );
         let d_m = (touchdown.p_ned_m.xy() - v.p_ned_m.xy()).norm();
-        (height_m < c.touchdown_zone_height_m && d_m < c.touchdown_zone_radius_m)
-            .then_some(c.touchdown_max_tilt_rad)
+        touchdown_zone_tilt_limit(
+            &self.params.control,
+            self.params.vehicle.max_tilt_rad,
+            height_m,
+            d_m,
+        )
     }
 
     fn hold(v: &VehicleState) -> Reference {
@@ -534,9 +540,52 @@ impl Lander {
     }
 }
 
+/// The touchdown zone's tilt limit at `height_m` of the centre of mass above the deck and `d_m`
+/// horizontally from the touchdown point (see `Lander::touchdown_tilt_limit`); `None` outside.
+fn touchdown_zone_tilt_limit(
+    c: &crate::params::ControlParams,
+    max_tilt_rad: f64,
+    height_m: f64,
+    d_m: f64,
+) -> Option<f64> {
+    let span_m = c.touchdown_zone_height_m - c.touchdown_full_limit_height_m;
+    let frac = if span_m > 0.0 {
+        ((height_m - c.touchdown_full_limit_height_m) / span_m).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let limit_rad =
+        c.touchdown_max_tilt_rad + (max_tilt_rad - c.touchdown_max_tilt_rad).max(0.0) * frac;
+    (height_m < c.touchdown_zone_height_m && d_m < c.touchdown_zone_radius_m).then_some(limit_rad)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn given_a_ramp_when_descending_through_the_zone_then_the_limit_falls_to_the_touchdown_tilt() {
+        // Given the truck's zone: 0.2 m high, full limit 18 deg below 0.13 m, vehicle 45 deg
+        let mut p = Params::defaults().unwrap();
+        let c = &mut p.control;
+        c.touchdown_zone_height_m = 0.2;
+        c.touchdown_full_limit_height_m = 0.13;
+        c.touchdown_max_tilt_rad = 18f64.to_radians();
+        let max = 45f64.to_radians();
+        let deg =
+            |h: f64, d: f64| touchdown_zone_tilt_limit(&p.control, max, h, d).map(f64::to_degrees);
+        // Then: no limit above the zone or outside its radius, the vehicle's at its top, halfway
+        // in the middle of the ramp, the touchdown tilt below the ramp
+        assert_eq!(deg(0.25, 0.0), None);
+        assert_eq!(deg(0.1, 0.5), None);
+        assert!((deg(0.2 - 1e-9, 0.0).unwrap() - 45.0).abs() < 1e-4);
+        assert!((deg(0.165, 0.1).unwrap() - 31.5).abs() < 1e-9);
+        assert!((deg(0.1, 0.1).unwrap() - 18.0).abs() < 1e-9);
+        // And the default (full limit up to the zone's top): a step to the touchdown tilt
+        let d = Params::defaults().unwrap();
+        let step = touchdown_zone_tilt_limit(&d.control, d.vehicle.max_tilt_rad, 0.19, 0.0);
+        assert_eq!(step, Some(d.control.touchdown_max_tilt_rad));
+    }
     use crate::estimation::PlatformState;
     use crate::params::GRAVITY_MPS2;
     use nalgebra::{Matrix2, Vector2};

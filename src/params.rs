@@ -175,6 +175,10 @@ pub struct ControlParams {
     pub touchdown_zone_height_m: f64,
     /// Landing: horizontal radius around the touchdown point of the touchdown tilt limit, m.
     pub touchdown_zone_radius_m: f64,
+    /// Landing: in the touchdown zone the limit holds in full below this height of the centre
+    /// of mass above the deck and rises linearly to `vehicle.max_tilt_deg` at
+    /// `touchdown_zone_height_m` (equal: a step, no ramp), m.
+    pub touchdown_full_limit_height_m: f64,
 }
 
 /// MPC planner (paper II-B, eq. 1).
@@ -351,10 +355,15 @@ pub struct AppParams {
     pub gps_latency_s: f64,
     /// After End, disarm at the latest this long after the motors were cut, s.
     pub disarm_timeout_s: f64,
-    /// After End, hold a level attitude on reduced thrust this long before idling, s.
+    /// After End, settle on reduced thrust this long before idling, s.
     pub end_settle_s: f64,
     /// Thrust while settling, as a fraction of the hover thrust (< 1: it still sinks).
     pub end_settle_thrust_ratio: f64,
+    /// Attitude while settling: the last commanded one with its tilt limited to this (file key
+    /// `end_settle_max_tilt_deg`; 0 = level at the vehicle's yaw). Leaning on into a strong wind
+    /// keeps a level frame from being blown off the deck before its feet touch.
+    #[serde(rename = "end_settle_max_tilt_deg", deserialize_with = "deg_to_rad")]
+    pub end_settle_max_tilt_rad: f64,
 }
 
 /// The quadrotor's front camera: frame source, intrinsics, distortion and mount (paper II-E).
@@ -719,6 +728,13 @@ impl Params {
             c.touchdown_zone_radius_m,
             10.0,
         )?;
+        check_range(
+            "control.touchdown_full_limit_height_m",
+            c.touchdown_full_limit_height_m,
+            0.0,
+            c.touchdown_zone_height_m,
+            false,
+        )?;
         if c.k_max_mps2 < c.eta_xy_mps2.max(c.eta_z_mps2) {
             return Err(invalid(
                 "control.k_max_mps2",
@@ -996,6 +1012,13 @@ impl Params {
             a.end_settle_thrust_ratio,
             0.0,
             0.95,
+            false,
+        )?;
+        check_range(
+            "app.end_settle_max_tilt_deg",
+            a.end_settle_max_tilt_rad.to_degrees(),
+            0.0,
+            self.fsm.end_max_tilt_rad.to_degrees().max(0.0),
             false,
         )?;
         self.validate_camera_vision()?;

@@ -15,7 +15,10 @@
 use super::autopilot::{origin_requests, AutopilotEvent, AutopilotState};
 use super::clock::AutopilotClock;
 use super::link::{self, classify, LinkCounters, Sender};
-use super::mission::{command_message, Mission, MissionEnd, MissionPhase, MissionSetpoint};
+use super::mission::{
+    command_message, level_attitude_at_yaw, settle_attitude, Mission, MissionEnd, MissionPhase,
+    MissionSetpoint,
+};
 use crate::estimation::{MeasurementSource, PlatformEstimate, PlatformMeasurement, UpdateOutcome};
 use crate::fsm::FlightState;
 use crate::geo::{Geodetic, LocalFrame};
@@ -28,7 +31,7 @@ use crate::vision::PlatformPrior;
 use crate::vision::VehiclePose;
 use mavlink::dialects::common::MavMessage;
 use mavlink::MavHeader;
-use nalgebra::{UnitQuaternion, Vector3};
+use nalgebra::UnitQuaternion;
 use serde::Serialize;
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -142,6 +145,8 @@ struct Shell {
     t0: Instant,
     /// The autopilot from its messages (heartbeat time on the local clock).
     ap: AutopilotState,
+    /// The last attitude commanded in flight (the settle attitude after End leans from it).
+    last_attitude_cmd: Option<UnitQuaternion<f64>>,
     pending: Vec<PlatformMeasurement>,
     lander: Lander,
     mission: Mission,
@@ -304,26 +309,24 @@ impl Shell {
     }
 
     fn idle_setpoint(&self) -> MavMessage {
-        self.level_setpoint(0.0)
+        self.attitude_setpoint(&level_attitude_at_yaw(&self.ap.vehicle.q_ned_frd), 0.0)
     }
 
-    /// Level attitude at the current yaw with the given normalised thrust.
-    fn level_setpoint(&self, thrust_norm: f64) -> MavMessage {
-        let q = self.ap.vehicle.q_ned_frd;
-        let yaw = {
-            let x = q * Vector3::x();
-            x.y.atan2(x.x)
-        };
-        let level = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
+    /// After End: the settle attitude (see [`settle_attitude`]) on the given thrust.
+    fn settle_setpoint(&self, thrust_norm: f64) -> MavMessage {
+        let q = settle_attitude(
+            &self.ap.vehicle.q_ned_frd,
+            self.last_attitude_cmd.as_ref(),
+            self.params.app.end_settle_max_tilt_rad,
+        );
+        self.attitude_setpoint(&q, thrust_norm)
+    }
+
+    fn attitude_setpoint(&self, q: &UnitQuaternion<f64>, thrust_norm: f64) -> MavMessage {
         link::attitude_target(
             wrap_time_ms(self.now_s().unwrap_or(0.0)),
             self.ap_sysid,
-            [
-                level.w as f32,
-                level.i as f32,
-                level.j as f32,
-                level.k as f32,
-            ],
+            [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
             thrust_norm as f32,
         )
     }
@@ -352,7 +355,7 @@ impl Shell {
                 self.send(&sp).await;
             }
             MissionSetpoint::Level { thrust_norm } => {
-                let sp = self.level_setpoint(thrust_norm);
+                let sp = self.settle_setpoint(thrust_norm);
                 self.send(&sp).await;
             }
             MissionSetpoint::Fly => self.fly_tick(now, local).await,
@@ -537,6 +540,7 @@ impl Shell {
             }
             LanderCommand::Setpoint(sp) => {
                 let q = sp.q_ned_frd;
+                self.last_attitude_cmd = Some(q);
                 let msg = link::attitude_target(
                     wrap_time_ms(now),
                     self.ap_sysid,
@@ -565,7 +569,7 @@ impl Shell {
             LanderCommand::MotorsOff => {
                 self.event("end", "touchdown: cutting the motors".into());
                 self.mission.end_flight(local);
-                let sp = self.level_setpoint(
+                let sp = self.settle_setpoint(
                     self.params.app.end_settle_thrust_ratio * self.params.vehicle.hover_thrust_norm,
                 );
                 self.send(&sp).await;
@@ -658,6 +662,7 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
         clock: AutopilotClock::new(),
         t0,
         ap: AutopilotState::new(frame),
+        last_attitude_cmd: None,
         pending: Vec::with_capacity(64),
         lander,
         mission: Mission::new(&params),

@@ -13,6 +13,7 @@ use super::handshake::{
 use super::link;
 use crate::params::{AppParams, FailsafeAction, Params};
 use mavlink::dialects::common::{self as c, MavMessage};
+use nalgebra::{UnitQuaternion, Vector3};
 
 /// Where the mission is.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -372,9 +373,64 @@ impl Mission {
     }
 }
 
+/// The level attitude at the yaw of `q_ned_frd` (body x projected on the horizontal).
+pub fn level_attitude_at_yaw(q_ned_frd: &UnitQuaternion<f64>) -> UnitQuaternion<f64> {
+    let x = q_ned_frd * Vector3::x();
+    UnitQuaternion::from_euler_angles(0.0, 0.0, x.y.atan2(x.x))
+}
+
+/// The attitude while settling after End (`app.end_settle_max_tilt_deg`): the last commanded
+/// attitude with its tilt scaled down to at most `max_tilt_rad` (a slerp from the level attitude
+/// at the vehicle's yaw), or that level attitude when the limit is 0 or nothing was commanded.
+pub fn settle_attitude(
+    vehicle_q_ned_frd: &UnitQuaternion<f64>,
+    last_cmd_q_ned_frd: Option<&UnitQuaternion<f64>>,
+    max_tilt_rad: f64,
+) -> UnitQuaternion<f64> {
+    let level = level_attitude_at_yaw(vehicle_q_ned_frd);
+    let Some(q) = last_cmd_q_ned_frd.filter(|_| max_tilt_rad > 0.0) else {
+        return level;
+    };
+    let tilt_rad = (q * Vector3::z()).z.clamp(-1.0, 1.0).acos();
+    let f = if tilt_rad > max_tilt_rad {
+        max_tilt_rad / tilt_rad
+    } else {
+        1.0
+    };
+    level.try_slerp(q, f, 1e-9).unwrap_or(level)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn given_a_leaning_command_when_settling_then_the_lean_is_kept_within_the_limit() {
+        // Given the vehicle yawed 30 deg and a last command leaning 25 deg forward at that yaw
+        let yaw = 30f64.to_radians();
+        let vehicle = UnitQuaternion::from_euler_angles(0.02, -0.05, yaw);
+        let cmd = UnitQuaternion::from_euler_angles(0.0, -25f64.to_radians(), yaw);
+        let tilt = |q: &UnitQuaternion<f64>| (q * Vector3::z()).z.acos().to_degrees();
+        // When settling with a 12 deg limit: 12 deg, forward, at the yaw
+        let q = settle_attitude(&vehicle, Some(&cmd), 12f64.to_radians());
+        assert!((tilt(&q) - 12.0).abs() < 0.01, "{}", tilt(&q));
+        assert!((q * Vector3::x()).z > 0.0, "nose down: leaning forward");
+        let (_, _, y) = q.euler_angles();
+        assert!((y - yaw).abs() < 1e-9);
+        // A command leaning less than the limit is kept as it is
+        let small = UnitQuaternion::from_euler_angles(0.0, -5f64.to_radians(), yaw);
+        let q = settle_attitude(&vehicle, Some(&small), 12f64.to_radians());
+        assert!(q.angle_to(&small) < 1e-9);
+        // Limit 0 or no command: level at the vehicle's yaw
+        for q in [
+            settle_attitude(&vehicle, Some(&cmd), 0.0),
+            settle_attitude(&vehicle, None, 12f64.to_radians()),
+        ] {
+            assert!(tilt(&q) < 1e-9);
+            let (_, _, y) = q.euler_angles();
+            assert!((y - yaw).abs() < 1e-9);
+        }
+    }
     use mavlink::dialects::common::LOCAL_POSITION_NED_DATA;
 
     fn params() -> Params {

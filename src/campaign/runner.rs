@@ -21,7 +21,10 @@
 
 use crate::app::autopilot::{origin_requests, AutopilotEvent, AutopilotState};
 use crate::app::link::{self, classify, LinkCounters, Sender};
-use crate::app::mission::{command_message, Mission, MissionEnd, MissionPhase, MissionSetpoint};
+use crate::app::mission::{
+    command_message, level_attitude_at_yaw, settle_attitude, Mission, MissionEnd, MissionPhase,
+    MissionSetpoint,
+};
 use crate::estimation::PlatformMeasurement;
 use crate::fsm::FlightState;
 use crate::geo::{Geodetic, LocalFrame};
@@ -323,6 +326,8 @@ struct App {
     end_est_rel_speed_mps: Option<f64>,
     /// The last flying tick: FSM state, reference, platform estimate, vision fused.
     last_tick: Option<LastTick>,
+    /// The last attitude commanded in flight (the settle attitude after End leans from it).
+    last_attitude_cmd: Option<UnitQuaternion<f64>>,
 }
 
 /// [`App::last_tick`]: FSM state, reference, platform estimate, vision fused, accepted replan.
@@ -357,6 +362,7 @@ impl App {
             est_platform_v: None,
             end_est_rel_speed_mps: None,
             last_tick: None,
+            last_attitude_cmd: None,
             params: params.clone(),
         })
     }
@@ -413,22 +419,24 @@ impl App {
     }
 
     fn idle_setpoint(&self, now: f64) -> MavMessage {
-        self.level_setpoint(now, 0.0)
+        self.attitude_setpoint(now, &level_attitude_at_yaw(&self.ap.vehicle.q_ned_frd), 0.0)
     }
 
-    /// Level attitude at the current yaw with the given thrust (as `fly.rs`).
-    fn level_setpoint(&self, now: f64, thrust_norm: f64) -> MavMessage {
-        let x = self.ap.vehicle.q_ned_frd * Vector3::x();
-        let level = UnitQuaternion::from_euler_angles(0.0, 0.0, x.y.atan2(x.x));
+    /// After End: the settle attitude (see [`settle_attitude`]) on the given thrust.
+    fn settle_setpoint(&self, now: f64, thrust_norm: f64) -> MavMessage {
+        let q = settle_attitude(
+            &self.ap.vehicle.q_ned_frd,
+            self.last_attitude_cmd.as_ref(),
+            self.params.app.end_settle_max_tilt_rad,
+        );
+        self.attitude_setpoint(now, &q, thrust_norm)
+    }
+
+    fn attitude_setpoint(&self, now: f64, q: &UnitQuaternion<f64>, thrust_norm: f64) -> MavMessage {
         link::attitude_target(
             wrap_time_ms(now),
             self.params.app.autopilot_sysid,
-            [
-                level.w as f32,
-                level.i as f32,
-                level.j as f32,
-                level.k as f32,
-            ],
+            [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
             thrust_norm as f32,
         )
     }
@@ -471,7 +479,7 @@ impl App {
                 self.send_setpoint(out, now, &sp);
             }
             MissionSetpoint::Level { thrust_norm } => {
-                let sp = self.level_setpoint(now, thrust_norm);
+                let sp = self.settle_setpoint(now, thrust_norm);
                 self.send_setpoint(out, now, &sp);
             }
             MissionSetpoint::Fly => self.fly_tick(now, out),
@@ -580,6 +588,7 @@ impl App {
             }
             LanderCommand::Setpoint(sp) => {
                 let q = sp.q_ned_frd;
+                self.last_attitude_cmd = Some(q);
                 let msg = link::attitude_target(
                     wrap_time_ms(now),
                     self.params.app.autopilot_sysid,
@@ -590,7 +599,7 @@ impl App {
             }
             LanderCommand::MotorsOff => {
                 self.mission.end_flight(now);
-                let sp = self.level_setpoint(
+                let sp = self.settle_setpoint(
                     now,
                     self.params.app.end_settle_thrust_ratio * self.params.vehicle.hover_thrust_norm,
                 );
