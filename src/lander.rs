@@ -371,6 +371,8 @@ impl Lander {
                         out.replan = Some(self.replan(now_s, mode, &v, &pf));
                     }
                 }
+                let clearance_m = self.params.planner.plate_clearance_m;
+                let brake_mps2 = self.params.planner.a_max_mps2;
                 self.planner
                     .trajectory()
                     .and_then(|t| t.sample(now_s))
@@ -378,6 +380,12 @@ impl Lander {
                         p_ned_m: s.p_ned_m,
                         v_ned_mps: s.v_ned_mps,
                         a_ned_mps2: s.a_ned_mps2,
+                    })
+                    .map(|r| match (fsm_out.state, platform.as_ref()) {
+                        (FlightState::Landing, Some(pf)) => {
+                            plate_guard(r, &v.p_ned_m, &pf.state, clearance_m, brake_mps2)
+                        }
+                        _ => r,
                     })
                     .or_else(|| Some(Self::hold(&v)))
             }
@@ -540,6 +548,45 @@ impl Lander {
     }
 }
 
+/// Landing: keeps the reference `clearance_m` behind the vertical plate while the vehicle is
+/// behind it. With P the plate's base point, h the heading unit and v_P the platform velocity,
+/// the reference's x = h · (p_ref − P) is clamped to −clearance and its forward velocity
+/// relative to the platform, u = h · (v_ref − v_P), to √(2 a_b g) with g = −clearance − x the gap
+/// left and a_b = `brake_mps2` (a stop at the line at that deceleration); where u is capped the
+/// forward acceleration h · a_ref is cut to at most zero. A plan that cannot stop at the
+/// touchdown point (started too fast after a lag in the wind: a jerk-limited overshoot) would
+/// otherwise lead the vehicle into the plate. A vehicle ahead of the plate (x ≥ 0) is left
+/// alone: its way back is around the plate, not through it.
+pub fn plate_guard(
+    r: Reference,
+    vehicle_p_ned_m: &Vector3<f64>,
+    platform: &crate::estimation::PlatformState,
+    clearance_m: f64,
+    brake_mps2: f64,
+) -> Reference {
+    let h2 = platform.heading_unit();
+    let h = Vector3::new(h2.x, h2.y, 0.0);
+    let p_plate = Vector3::new(platform.p_ne_m.x, platform.p_ne_m.y, 0.0);
+    let x_of = |p: &Vector3<f64>| h.dot(&(p - p_plate));
+    if x_of(vehicle_p_ned_m) >= 0.0 {
+        return r;
+    }
+    let excess_m = (x_of(&r.p_ned_m) + clearance_m).max(0.0);
+    let gap_m = (-clearance_m - x_of(&r.p_ned_m)).max(0.0);
+    let v_p = platform.v_ne_mps();
+    let u = h.dot(&(r.v_ned_mps - Vector3::new(v_p.x, v_p.y, 0.0)));
+    let u_cap = (2.0 * brake_mps2.max(0.0) * gap_m).sqrt();
+    if excess_m <= 0.0 && u <= u_cap {
+        return r;
+    }
+    let a_fwd = h.dot(&r.a_ned_mps2);
+    Reference {
+        p_ned_m: r.p_ned_m - h * excess_m,
+        v_ned_mps: r.v_ned_mps - h * (u - u_cap).max(0.0),
+        a_ned_mps2: r.a_ned_mps2 - h * a_fwd.max(0.0),
+    }
+}
+
 /// The touchdown zone's tilt limit at `height_m` of the centre of mass above the deck and `d_m`
 /// horizontally from the touchdown point (see `Lander::touchdown_tilt_limit`); `None` outside.
 fn touchdown_zone_tilt_limit(
@@ -562,6 +609,54 @@ fn touchdown_zone_tilt_limit(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn given_a_reference_past_the_clearance_when_guarded_then_it_stops_behind_the_plate() {
+        use crate::estimation::PlatformState;
+        // Given a platform at (10, 0) driving east at 5 m/s, and a reference 5 cm behind the
+        // plate moving 1 m/s faster than it and still accelerating forward
+        let pf = PlatformState {
+            p_ne_m: nalgebra::Vector2::new(10.0, 0.0),
+            speed_mps: 5.0,
+            heading_rad: std::f64::consts::FRAC_PI_2,
+            yaw_rate_radps: 0.0,
+        };
+        let r = Reference {
+            p_ned_m: Vector3::new(10.02, -0.05, -0.5),
+            v_ned_mps: Vector3::new(0.1, 6.0, 0.2),
+            a_ned_mps2: Vector3::new(0.0, 2.0, 0.0),
+        };
+        let behind = Vector3::new(10.0, -0.6, -0.5);
+        // When guarded with a 0.22 m clearance, the vehicle behind the plate
+        let g = plate_guard(r, &behind, &pf, 0.22, 4.0);
+        // Then 0.22 m behind, at the platform's speed forward, no forward acceleration, the
+        // other components kept
+        assert!((g.p_ned_m - Vector3::new(10.02, -0.22, -0.5)).norm() < 1e-12);
+        assert!((g.v_ned_mps - Vector3::new(0.1, 5.0, 0.2)).norm() < 1e-12);
+        assert!((g.a_ned_mps2 - Vector3::zeros()).norm() < 1e-12);
+        // 0.5 m behind the line at 3 m/s relative: slowed to sqrt(2 x 4 x 0.5) = 2 m/s, no
+        // forward acceleration, the position kept
+        let fast = Reference {
+            p_ned_m: Vector3::new(10.0, -0.72, -0.5),
+            v_ned_mps: Vector3::new(0.0, 8.0, 0.0),
+            ..r
+        };
+        let g = plate_guard(fast, &behind, &pf, 0.22, 4.0);
+        assert!((g.v_ned_mps.y - 7.0).abs() < 1e-9, "{}", g.v_ned_mps.y);
+        assert_eq!(g.p_ned_m, fast.p_ned_m);
+        assert_eq!(g.a_ned_mps2.y, 0.0);
+        // Slow enough behind the line, or a vehicle ahead of the plate: unchanged
+        let back = Reference {
+            p_ned_m: Vector3::new(10.0, -0.72, -0.5),
+            v_ned_mps: Vector3::new(0.0, 6.5, 0.0),
+            ..r
+        };
+        assert_eq!(plate_guard(back, &behind, &pf, 0.22, 4.0), back);
+        assert_eq!(
+            plate_guard(r, &Vector3::new(10.0, 0.5, -0.5), &pf, 0.22, 4.0),
+            r
+        );
+    }
 
     #[test]
     fn given_a_ramp_when_descending_through_the_zone_then_the_limit_falls_to_the_touchdown_tilt() {

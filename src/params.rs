@@ -209,6 +209,9 @@ pub struct PlannerParams {
     pub search_height_above_deck_m: f64,
     /// Landing: touchdown point behind the tag's vertical plate (>= half the frame length), m.
     pub landing_offset_behind_m: f64,
+    /// Landing: the reference stays at least this far behind the vertical plate while the
+    /// vehicle is behind it (<= `landing_offset_behind_m`), m.
+    pub plate_clearance_m: f64,
     /// Landing: height of the touchdown point (centre of mass) above the deck, m.
     pub landing_height_above_deck_m: f64,
     /// Landing: final downward speed relative to the platform at the touchdown point, m/s.
@@ -835,6 +838,13 @@ impl Params {
             p.landing_offset_behind_m,
             0.0,
             pf.deck_length_m,
+            false,
+        )?;
+        check_range(
+            "planner.plate_clearance_m",
+            p.plate_clearance_m,
+            0.0,
+            p.landing_offset_behind_m,
             false,
         )?;
         nonneg(
