@@ -609,14 +609,16 @@ fn touchdown_zone_tilt_limit(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::estimation::PlatformState;
+    use crate::params::GRAVITY_MPS2;
+    use nalgebra::{Matrix2, Vector2};
 
     #[test]
     fn given_a_reference_past_the_clearance_when_guarded_then_it_stops_behind_the_plate() {
-        use crate::estimation::PlatformState;
         // Given a platform at (10, 0) driving east at 5 m/s, and a reference 5 cm behind the
         // plate moving 1 m/s faster than it and still accelerating forward
         let pf = PlatformState {
-            p_ne_m: nalgebra::Vector2::new(10.0, 0.0),
+            p_ne_m: Vector2::new(10.0, 0.0),
             speed_mps: 5.0,
             heading_rad: std::f64::consts::FRAC_PI_2,
             yaw_rate_radps: 0.0,
@@ -681,9 +683,6 @@ mod tests {
         let step = touchdown_zone_tilt_limit(&d.control, d.vehicle.max_tilt_rad, 0.19, 0.0);
         assert_eq!(step, Some(d.control.touchdown_max_tilt_rad));
     }
-    use crate::estimation::PlatformState;
-    use crate::params::GRAVITY_MPS2;
-    use nalgebra::{Matrix2, Vector2};
 
     /// Point-mass "autopilot": applies the setpoint's specific force exactly.
     fn step(p: &mut Vector3<f64>, v: &mut Vector3<f64>, sp: &AttitudeSetpoint, b: f64, dt: f64) {

@@ -403,6 +403,7 @@ pub fn settle_attitude(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use mavlink::dialects::common::LOCAL_POSITION_NED_DATA;
 
     #[test]
     fn given_a_leaning_command_when_settling_then_the_lean_is_kept_within_the_limit() {
@@ -431,7 +432,6 @@ mod tests {
             assert!((y - yaw).abs() < 1e-9);
         }
     }
-    use mavlink::dialects::common::LOCAL_POSITION_NED_DATA;
 
     fn params() -> Params {
         Params::from_toml_str(Params::default_file_text(), "default.toml").expect("defaults")

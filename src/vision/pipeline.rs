@@ -633,21 +633,38 @@ impl VisionPipeline {
         status: &mut VisionStatus,
     ) -> Result<Option<(PlatformMeasurement, PlatformFix)>, VisionError> {
         let first = self.measure(t_exposure_s, best, vehicle, status)?;
-        let first_status = status.clone();
+        // The fields `measure` writes, as the first left them (no clone of the whole status on
+        // this per-frame path).
+        let after_first = (
+            status.outcome,
+            status.reproj_rms_px,
+            status.range_m,
+            status.tilt_rad,
+            status.error.take(),
+        );
         let second = self.measure(t_exposure_s, alt, vehicle, status)?;
+        let restore_first = move |status: &mut VisionStatus| {
+            (
+                status.outcome,
+                status.reproj_rms_px,
+                status.range_m,
+                status.tilt_rad,
+                status.error,
+            ) = after_first;
+        };
         match (first, second) {
             (Some((m1, f1)), Some((m2, f2))) => {
-                *status = first_status;
+                restore_first(status);
                 status.ambiguity_merged = true;
                 Ok(Some(merge_measurements(&m1, &f1, &m2, &f2)))
             }
             (Some(one), None) => {
-                *status = first_status;
+                restore_first(status);
                 Ok(Some(one))
             }
             (None, Some(one)) => Ok(Some(one)),
             (None, None) => {
-                *status = first_status;
+                restore_first(status);
                 Ok(None)
             }
         }
