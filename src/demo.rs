@@ -88,7 +88,7 @@ fn free_tcp_port() -> Result<u16, DemoError> {
 
 /// The params file for a scenario when none is given: `params/<name>.toml` for a bundled
 /// scenario name (or a scenario file `params/scenarios/<name>.toml`) when that file exists
-/// (the truck has its own tuning and camera), else `params/default.toml`.
+/// (the truck has its own tuning and camera, the static platform its tuning for time), else `params/default.toml`.
 pub fn default_params_for(scenario: &str) -> PathBuf {
     let stem = std::path::Path::new(scenario)
         .file_stem()

@@ -172,19 +172,19 @@ const REPORT_RUNS: [(&str, &str, &str, &[&str]); 7] = [
     (
         "static-turbulent",
         "static",
-        "params/default.toml",
+        "params/static.toml",
         &["--controller", "turbulent"],
     ),
     (
         "static-standard",
         "static",
-        "params/default.toml",
+        "params/static.toml",
         &["--controller", "standard"],
     ),
     (
         "static-hover-then-descend",
         "static",
-        "params/default.toml",
+        "params/static.toml",
         &["--planner", "hover-then-descend"],
     ),
     (
