@@ -124,11 +124,23 @@ pub struct VehicleParams {
     pub drag_coeff_err_bound_per_m: f64,
 }
 
+/// Frame in which the blower table gives the air velocity.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WindFrame {
+    /// Relative to the platform that carries the blowers (a jet blows relative to its nozzle):
+    /// in the field the air moves with the platform's estimated velocity plus the table's.
+    Platform,
+    /// Relative to the ground, wherever the platform is (the paper's V = v + v_w as written).
+    Ground,
+}
+
 /// Wind field that the blowers on the platform create (paper II-C, Fig. 5).
 ///
 /// The wind blows backwards along the platform heading. At distance `l` behind the vertical
 /// plate (along the heading) and within `half_width_m` sideways, its mean speed and standard
 /// deviation are interpolated linearly in the table; outside it, only `ambient_ned_mps` remains.
+/// `frame` says whether the table is the air relative to the platform or to the ground.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct WindParams {
@@ -140,6 +152,8 @@ pub struct WindParams {
     pub sigma_mps: Vec<f64>,
     /// Half width of the wind field across the heading, m.
     pub half_width_m: f64,
+    /// Frame of the table's air velocity (`platform`: blowers carried by the platform).
+    pub frame: WindFrame,
     /// Known steady ambient wind (north, east, down), m/s.
     pub ambient_ned_mps: [f64; 3],
 }

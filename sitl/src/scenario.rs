@@ -221,12 +221,30 @@ pub struct TagConfig {
     pub centre_plat_m: [f64; 3],
 }
 
+/// Frame of the blower table's air velocity.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BlowerFrame {
+    /// Relative to the platform that carries the blowers: ground-frame air = platform velocity +
+    /// the table's (a jet blows relative to its nozzle).
+    #[default]
+    Platform,
+    /// Relative to the ground.
+    Ground,
+}
+
 /// Blower field behind the vertical plate.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BlowerConfig {
     /// Whether the blowers run.
     pub enabled: bool,
+    /// Frame of the table's air velocity: `platform` (default: the blowers ride on the platform,
+    /// as on the paper's Jackal, so the table is the air relative to the platform and the field
+    /// moves at the platform's velocity) or `ground` (the table is the air relative to the ground
+    /// wherever the platform is).
+    #[serde(default)]
+    pub frame: BlowerFrame,
     /// Distances behind the vertical plate of the profile samples, m (increasing).
     pub distance_m: Vec<f64>,
     /// Mean wind speed at those distances (blowing along -heading), m/s.

@@ -8,7 +8,11 @@
 //! first distance, smoothly tapered to zero over `far_taper_m` beyond the last one and over 5 cm in
 //! front of the plate. Full strength for |y| <= `half_width_m` and a height above the deck in
 //! [`height_min_above_deck_m`, `height_max_above_deck_m`], smoothstep-tapered to zero over
-//! `edge_taper_m` outside. The table is the wind in the ground (NED) frame.
+//! `edge_taper_m` outside. With `frame = "platform"` (blowers carried by the platform, the
+//! default) the table is the air relative to the platform: the field's air moves with the
+//! platform, ground-frame mean = ambient + w (v_platform - mean(l) heading) with w the product
+//! of the tapers (ambient alone outside the field). With `frame = "ground"` it is the air
+//! relative to the ground: ambient - w mean(l) heading.
 //!
 //! Turbulence (Dryden-like, first-order shaping filter on every axis, frozen turbulence): a unit
 //! variance Ornstein-Uhlenbeck state eta (longitudinal, lateral, vertical) driven by the distance
@@ -24,7 +28,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
 use crate::platform::PlatformPose;
-use crate::scenario::WindConfig;
+use crate::scenario::{BlowerFrame, WindConfig};
 
 /// Taper length in front of the vertical plate, m.
 const FRONT_TAPER_M: f64 = 0.05;
@@ -97,6 +101,24 @@ impl WindField {
         )
     }
 
+    /// Fraction of the field present at distance `l_m` behind the plate: 1 over the table,
+    /// the front and far tapers of [`Self::profile`] outside it (0..1).
+    fn fade(&self, l_m: f64) -> f64 {
+        let b = &self.cfg.blower;
+        let Some(&last) = b.distance_m.last() else {
+            return 0.0;
+        };
+        if !b.enabled {
+            0.0
+        } else if l_m < 0.0 {
+            smoothstep(1.0 + l_m / FRONT_TAPER_M)
+        } else if l_m >= last {
+            smoothstep(1.0 - (l_m - last) / b.far_taper_m)
+        } else {
+            1.0
+        }
+    }
+
     /// Lateral x height taper of the blower field at a platform-frame point (0..1).
     fn taper(&self, p_plat_m: &Vector3<f64>) -> f64 {
         let b = &self.cfg.blower;
@@ -111,14 +133,21 @@ impl WindField {
 
     /// Blower mean speed and sigma at a NED point (tapers applied), m/s.
     pub fn blower_at(&self, p_ned_m: &Vector3<f64>, plat: &PlatformPose) -> (f64, f64) {
+        let (m, s, _) = self.blower_weighted_at(p_ned_m, plat);
+        (m, s)
+    }
+
+    /// Blower mean speed and sigma (tapers applied, m/s) and the field's weight w (0..1) at a
+    /// NED point.
+    fn blower_weighted_at(&self, p_ned_m: &Vector3<f64>, plat: &PlatformPose) -> (f64, f64, f64) {
         let pp = plat.ned_to_plat(p_ned_m);
         let (m, s) = self.profile(-pp.x);
-        let t = if m == 0.0 && s == 0.0 {
-            0.0
-        } else {
-            self.taper(&pp)
-        };
-        (m * t, s * t)
+        let w = self.fade(-pp.x);
+        if w == 0.0 {
+            return (m, s, 0.0);
+        }
+        let t = self.taper(&pp);
+        (m * t, s * t, w * t)
     }
 
     /// Sum of the 1-cosine gusts at world time `t_s`, NED m/s.
@@ -136,9 +165,15 @@ impl WindField {
 
     /// Mean wind (ambient + blowers + gusts, no turbulence) at a NED point, m/s.
     pub fn mean_at(&self, p_ned_m: &Vector3<f64>, plat: &PlatformPose, t_s: f64) -> Vector3<f64> {
-        let (m, _) = self.blower_at(p_ned_m, plat);
+        let (m, _, w) = self.blower_weighted_at(p_ned_m, plat);
         let (s, c) = plat.heading_rad.sin_cos();
-        Vector3::from(self.cfg.ambient_ned_mps) - Vector3::new(c, s, 0.0) * m + self.gust_at(t_s)
+        let carried = match self.cfg.blower.frame {
+            BlowerFrame::Platform => plat.v_ned_mps * w,
+            BlowerFrame::Ground => Vector3::zeros(),
+        };
+        Vector3::from(self.cfg.ambient_ned_mps) - Vector3::new(c, s, 0.0) * m
+            + carried
+            + self.gust_at(t_s)
     }
 
     /// Turbulence standard deviations (longitudinal, lateral, vertical) at a NED point, m/s.

@@ -64,6 +64,56 @@ fn mean_wind_follows_heading() {
     );
 }
 
+/// Given blowers carried by a platform driving north at 5 m/s (the truck's table), when the mean
+/// wind is sampled in the field, then the air relative to the platform is the table (to 1e-12
+/// m/s) and the ground-frame air moves with the platform; outside the field only the ambient air
+/// remains (still air: 5 m/s relative to the platform); half-way through the lateral taper the
+/// carried part is half. With `frame = "ground"` the table is the ground-frame air.
+#[test]
+fn carried_blowers_blow_relative_to_the_platform() {
+    use dynland_sitl::scenario::BlowerFrame;
+    use dynland_sitl::PlatformPose;
+    let s = common::scenario("truck");
+    assert_eq!(s.wind.blower.frame, BlowerFrame::Platform);
+    let plat = PlatformPose {
+        p_ned_m: Vector3::new(10.0, -3.0, -0.4),
+        heading_rad: 0.0,
+        v_ned_mps: Vector3::new(5.0, 0.0, 0.0),
+        speed_mps: 5.0,
+        yaw_rate_radps: 0.0,
+        accel_mps2: 0.0,
+    };
+    let b = &s.wind.blower;
+    let carried = WindField::new(&s.wind, ChaCha8Rng::seed_from_u64(1));
+    for (i, l) in b.distance_m.iter().enumerate() {
+        let p = plat.plat_to_ned(&Vector3::new(-l, 0.0, -0.3));
+        let rel = carried.mean_at(&p, &plat, 0.0) - plat.v_ned_mps;
+        assert!(
+            (rel - Vector3::new(-b.mean_mps[i], 0.0, 0.0)).norm() < 1e-12,
+            "l {l}: {rel:?}"
+        );
+    }
+    let outside = plat.plat_to_ned(&Vector3::new(-2.0, 3.0, -0.3));
+    assert!(carried.mean_at(&outside, &plat, 0.0).norm() < 1e-12);
+    let edge = plat.plat_to_ned(&Vector3::new(
+        -2.0,
+        b.half_width_m + 0.5 * b.edge_taper_m,
+        -0.3,
+    ));
+    let v = carried.mean_at(&edge, &plat, 0.0);
+    assert!((v.x - 0.5 * (5.0 - b.mean_mps[3])).abs() < 1e-9, "{v:?}");
+
+    let mut g = s.wind.clone();
+    g.blower.frame = BlowerFrame::Ground;
+    let ground = WindField::new(&g, ChaCha8Rng::seed_from_u64(1));
+    let p = plat.plat_to_ned(&Vector3::new(-1.0, 0.0, -0.3));
+    let v = ground.mean_at(&p, &plat, 0.0);
+    assert!(
+        (v - Vector3::new(-b.mean_mps[1], 0.0, 0.0)).norm() < 1e-12,
+        "{v:?}"
+    );
+}
+
 /// Turbulence at a fixed point 2 m behind the plate (mean 3.4 m/s, sigma 0.8 m/s, L = 1 m):
 /// over 1000 s at 2 ms the sample standard deviations are within 10 % of sigma (longitudinal)
 /// and of 0.5 sigma (lateral, vertical), the sample mean is within 0.05 m/s of the table, and the

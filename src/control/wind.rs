@@ -8,9 +8,14 @@
 //! 0 <= l < distance_m[0] (over the deck) the first entry holds; beyond the last entry the wind
 //! fades linearly to zero over one table spacing; in front of the plate (l < 0) or beyond
 //! `half_width_m` sideways only the ambient wind remains.
+//!
+//! With `frame = "platform"` the blowers ride on the platform and the table is the air relative
+//! to it: v_w = v_amb + w (v_p − mean(l) u), with v_p = s (cos ψ, sin ψ) the estimated platform
+//! velocity and w the field's presence (1 over the table, the same linear fade beyond it, 0
+//! outside). With `frame = "ground"`: v_w = v_amb − mean(l) u.
 
 use crate::estimation::PlatformState;
-use crate::params::WindParams;
+use crate::params::{WindFrame, WindParams};
 use nalgebra::{Vector2, Vector3};
 
 /// Wind model output at one point.
@@ -38,6 +43,21 @@ impl WindModel {
         Self {
             params: params.clone(),
         }
+    }
+
+    /// Presence of the blower field at distance `l` behind the plate, before the lateral cut:
+    /// 1 over the table, fading linearly to 0 over one table spacing beyond it, 0 in front of the
+    /// plate (0..1).
+    pub fn presence(&self, l: f64) -> f64 {
+        let d = &self.params.distance_m;
+        let n = d.len();
+        if n == 0 || l < 0.0 || !l.is_finite() {
+            return 0.0;
+        }
+        if l <= d[n - 1] || n < 2 {
+            return 1.0;
+        }
+        (1.0 - (l - d[n - 1]) / (d[n - 1] - d[n - 2])).max(0.0)
     }
 
     /// (mean, sigma) of the blower wind at distance `l` behind the plate, before the lateral cut.
@@ -76,18 +96,23 @@ impl WindModel {
         let l = -rel.dot(&u);
         let lateral = (rel.x * -u.y + rel.y * u.x).abs();
         let amb = Vector3::from(self.params.ambient_ned_mps);
-        let (mean, sigma) = if lateral <= self.params.half_width_m {
-            self.profile(l)
+        let (mean, sigma, presence) = if lateral <= self.params.half_width_m {
+            let (m, s) = self.profile(l);
+            (m, s, self.presence(l))
         } else {
-            (0.0, 0.0)
+            (0.0, 0.0, 0.0)
         };
         let u_w = if mean > 0.0 || sigma > 0.0 {
             Vector3::new(-u.x, -u.y, 0.0)
         } else {
             Vector3::zeros()
         };
+        let carried = match self.params.frame {
+            WindFrame::Platform => Vector3::new(u.x, u.y, 0.0) * (platform.speed_mps * presence),
+            WindFrame::Ground => Vector3::zeros(),
+        };
         WindSample {
-            v_w_ned_mps: amb + u_w * mean,
+            v_w_ned_mps: amb + u_w * mean + carried,
             sigma_mps: sigma,
             u_w_ned: u_w,
             distance_behind_m: l,
@@ -143,5 +168,48 @@ mod tests {
         // In front of the plate: none.
         let s = m.sample(&Vector3::new(10.0, 6.0, -0.8), &platform);
         assert_eq!(s.sigma_mps, 0.0);
+    }
+
+    /// Given blowers carried by a platform driving north at 5 m/s, when the wind is sampled in
+    /// the field, then the air relative to the platform is the table (the jet blows relative to
+    /// its nozzle) and the field's air moves with the platform, fading with the profile beyond the
+    /// table; outside the field only the ambient air; with `frame = "ground"` the table is the
+    /// ground-frame air.
+    #[test]
+    fn given_carried_blowers_when_sampled_then_the_table_is_relative_to_the_platform() {
+        let mut w = Params::defaults().unwrap().wind;
+        assert_eq!(w.frame, WindFrame::Platform);
+        let platform = PlatformState {
+            p_ne_m: Vector2::new(10.0, 5.0),
+            speed_mps: 5.0,
+            heading_rad: 0.0,
+            yaw_rate_radps: 0.0,
+        };
+        let m = WindModel::new(&w);
+        for (i, l) in w.distance_m.iter().enumerate() {
+            let s = m.sample(&Vector3::new(10.0 - l, 5.0, -0.8), &platform);
+            let rel = s.v_w_ned_mps - Vector3::new(5.0, 0.0, 0.0);
+            assert!(
+                (rel - Vector3::new(-w.mean_mps[i], 0.0, 0.0)).norm() < 1e-12,
+                "{s:?}"
+            );
+        }
+        let last = w.distance_m[w.distance_m.len() - 1];
+        let spacing = last - w.distance_m[w.distance_m.len() - 2];
+        let s = m.sample(
+            &Vector3::new(10.0 - last - 0.5 * spacing, 5.0, -0.8),
+            &platform,
+        );
+        let mean_last = w.mean_mps[w.mean_mps.len() - 1];
+        assert!(
+            (s.v_w_ned_mps.x - 0.5 * (5.0 - mean_last)).abs() < 1e-12,
+            "{s:?}"
+        );
+        let s = m.sample(&Vector3::new(8.0, 8.0, -0.8), &platform);
+        assert_eq!(s.v_w_ned_mps, Vector3::zeros());
+
+        w.frame = WindFrame::Ground;
+        let s = WindModel::new(&w).sample(&Vector3::new(9.0, 5.0, -0.8), &platform);
+        assert!((s.v_w_ned_mps - Vector3::new(-w.mean_mps[1], 0.0, 0.0)).norm() < 1e-12);
     }
 }
