@@ -92,6 +92,25 @@ fn view_gate_skips_frames_without_changing_the_flight() {
 }
 
 #[test]
+fn rendering_on_demand_flies_the_same_flight() {
+    // Given the moving scenario flown with only the pixels the detector reads rendered (the
+    // default), and with every searched frame rendered whole
+    let opts = short_options(9.0);
+    assert!(opts.render_on_demand);
+    let mut pipe = VisionPipeline::new(&opts.params).expect("pipeline");
+    let lazy = run_one(&opts, 6, &mut pipe).expect("on-demand run");
+    let mut whole = opts.clone();
+    whole.render_on_demand = false;
+    let mut pipe_whole = VisionPipeline::new(&whole.params).expect("pipeline");
+    let full = run_one(&whole, 6, &mut pipe_whole).expect("whole-frame run");
+    // Then the detector saw the same pixels: the same detections and setpoints.
+    assert!(full.detections > 10, "{full:?}");
+    assert_eq!(lazy.detections, full.detections);
+    assert_eq!(lazy.visible_frame_outcomes, full.visible_frame_outcomes);
+    assert_eq!(lazy.setpoint_hash, full.setpoint_hash);
+}
+
+#[test]
 fn short_campaign_summary_is_consistent() {
     let opts = short_options(5.0);
     let bar = indicatif::ProgressBar::hidden();

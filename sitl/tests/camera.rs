@@ -6,7 +6,7 @@
 
 use apriltag::{Detector, DetectorBuilder, Family, Image};
 use dynland_sitl::camera::{
-    BodyState, CameraConfig, CameraError, PlatformPose, Renderer, SceneGeometry,
+    BodyState, CameraConfig, CameraError, PixelWindow, PlatformPose, Renderer, SceneGeometry,
     APRILTAG_PIXEL_OFFSET_PX,
 };
 use nalgebra::{UnitQuaternion, Vector3};
@@ -267,6 +267,73 @@ fn noise_has_configured_sigma() {
             (var - expect_var).abs() < 0.02 * expect_var + 1e-9,
             "sigma {sigma}: var {var}, expected {expect_var}"
         );
+    }
+}
+
+/// Given a frame rendered whole, when the same frame (same seed and index) is rendered in a
+/// window around the tags, then every pixel of the widened window is the same byte (noise, mip
+/// levels and supersampling included: with and without motion blur and lens distortion), the
+/// pixels outside it are untouched, and completing it with the whole frame gives the whole
+/// render: a runner that renders only what the detector reads sees the same pixels.
+#[test]
+fn windowed_render_gives_the_same_pixels_as_the_whole_frame() {
+    let scene = SceneGeometry::default();
+    let p = platform(&scene);
+    for (blur, distortion) in [
+        (false, [0.0; 5]),
+        (true, [0.0; 5]),
+        (false, [-0.25, 0.08, 0.001, -0.0005, 0.0]),
+    ] {
+        let cfg = CameraConfig {
+            motion_blur: blur,
+            distortion,
+            ..CameraConfig::default()
+        };
+        for dist_m in [0.6, 1.5, 3.0] {
+            let mut b = behind(dist_m, -0.14, &cfg, &scene);
+            b.v_ned_m_s = Vector3::new(1.0, 0.2, 0.0);
+            b.w_frd_rad_s = Vector3::new(0.0, 0.5, 0.3);
+            let (w, h) = (cfg.width_px as usize, cfg.height_px as usize);
+            let mut whole = vec![0u8; w * h];
+            let mut r = Renderer::with_seed(&cfg, 11).expect("renderer");
+            r.skip();
+            r.render(&b, &p, &scene, 0.0, &mut whole).expect("render");
+
+            let mut part = vec![0xAAu8; w * h];
+            let mut r = Renderer::with_seed(&cfg, 11).expect("renderer");
+            r.skip();
+            let stamp = r.begin_frame();
+            let ask = PixelWindow {
+                x0: 250,
+                x1: 397,
+                y0: 130,
+                y1: 301,
+            };
+            let (_, done) = r
+                .render_window(&stamp, &b, &p, &scene, 0.0, Some(ask), &mut part)
+                .expect("window");
+            assert!(done.contains(&ask) && done.x0 % 16 == 0, "{done:?}");
+            let mut differ = 0;
+            for j in 0..h {
+                for i in 0..w {
+                    let inside = done.contains(&PixelWindow {
+                        x0: i,
+                        x1: i + 1,
+                        y0: j,
+                        y1: j + 1,
+                    });
+                    let want = if inside { whole[j * w + i] } else { 0xAA };
+                    differ += usize::from(part[j * w + i] != want);
+                }
+            }
+            assert_eq!(
+                differ, 0,
+                "blur {blur}, distortion {distortion:?}, {dist_m} m"
+            );
+            r.render_window(&stamp, &b, &p, &scene, 0.0, None, &mut part)
+                .expect("whole");
+            assert!(part == whole, "completed frame, {dist_m} m");
+        }
     }
 }
 

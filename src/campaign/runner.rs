@@ -30,9 +30,12 @@ use crate::fsm::FlightState;
 use crate::geo::{Geodetic, LocalFrame};
 use crate::lander::{Lander, LanderCommand, LanderError, LanderInput};
 use crate::params::{ControllerVariant, Params};
-use crate::vision::{Frame, PlatformPrior, PoseHistory, VisionError, VisionPipeline};
+use crate::vision::{
+    Frame, FramePixels, PixelRect, PlatformPrior, PoseHistory, VisionError, VisionPipeline,
+};
 use dynland_sitl::camera::{
-    BodyState, CameraConfig, CameraError, PlatformPose as CamPlatformPose, Renderer,
+    BodyState, CameraConfig, CameraError, FrameStamp, PixelWindow, PlatformPose as CamPlatformPose,
+    Renderer, SceneGeometry,
 };
 use dynland_sitl::link::{encode_v2, parse_datagram};
 use dynland_sitl::px4::{
@@ -69,6 +72,10 @@ pub struct RunOptions {
     pub linger_s: f64,
     /// Record a [`TraceRow`] at every control tick of the flying phase (diagnostics).
     pub trace: bool,
+    /// Render only the pixels the detector reads (its crop; the rest of the frame only when it
+    /// searches the whole of it): the same pixels there, the same flight, less rendering.
+    /// `false` renders every searched frame whole (the parity test's reference).
+    pub render_on_demand: bool,
 }
 
 /// One control tick of a traced run: the app's view next to the simulator's truth.
@@ -135,6 +142,7 @@ impl RunOptions {
             vision_latency_s: 0.02,
             linger_s: 1.0,
             trace: false,
+            render_on_demand: true,
         }
     }
 }
@@ -260,6 +268,70 @@ pub enum RunError {
     /// A message could not be encoded.
     #[error("encode: {0}")]
     Encode(String),
+}
+
+/// A begun frame rendered as the detector reads it ([`FramePixels`]): the crop it asks for,
+/// then the whole frame if it asks for that.
+struct OnDemand<'a> {
+    renderer: &'a mut Renderer,
+    scene: &'a SceneGeometry,
+    frame: &'a mut Frame,
+    stamp: FrameStamp,
+    body: BodyState,
+    plat: CamPlatformPose,
+    /// The window rendered so far.
+    rendered: Option<PixelWindow>,
+    /// The renderer's error, returned by the run after the detector gave up on the frame.
+    error: Option<CameraError>,
+}
+
+impl FramePixels for OnDemand<'_> {
+    fn frame_id(&self) -> u64 {
+        self.frame.frame_id
+    }
+
+    fn t_exposure_s(&self) -> f64 {
+        self.frame.t_exposure_s
+    }
+
+    fn frame_with(&mut self, rect: Option<PixelRect>) -> Result<&Frame, VisionError> {
+        let want = rect.map(|r| PixelWindow {
+            x0: r.x0 as usize,
+            x1: (r.x0 + r.width) as usize,
+            y0: r.y0 as usize,
+            y1: (r.y0 + r.height) as usize,
+        });
+        let covered = match (self.rendered, want) {
+            (Some(done), Some(w)) => done.contains(&w),
+            (Some(done), None) => {
+                done.x0 == 0
+                    && done.y0 == 0
+                    && done.x1 == self.frame.width_px as usize
+                    && done.y1 == self.frame.height_px as usize
+            }
+            (None, _) => false,
+        };
+        if !covered {
+            let t_s = self.frame.t_exposure_s;
+            match self.renderer.render_window(
+                &self.stamp,
+                &self.body,
+                &self.plat,
+                self.scene,
+                t_s,
+                want,
+                &mut self.frame.pixels,
+            ) {
+                Ok((_, done)) => self.rendered = Some(done),
+                Err(e) => {
+                    let reason = format!("rendering frame {}: {e}", self.frame.frame_id);
+                    self.error = Some(e);
+                    return Err(VisionError::Detector { reason });
+                }
+            }
+        }
+        Ok(self.frame)
+    }
 }
 
 /// FNV-1a, 64 bit.
@@ -739,18 +811,51 @@ pub fn run_one(
             );
             // Rendered only when it will be searched (the gate decides from what the app knows
             // now, as `detect` does below); a skipped frame still advances the renderer's noise.
+            let mut job = None;
             if let Some((body, plat)) = pending_render.take() {
                 if pipeline
                     .gate_miss(frame.frame_id, t_exp, &app.poses)
                     .is_none()
                 {
-                    renderer.render(&body, &plat, &scene, t_exp, &mut frame.pixels)?;
+                    let stamp = renderer.begin_frame();
+                    if opts.render_on_demand {
+                        job = Some((stamp, body, plat));
+                    } else {
+                        renderer.render_window(
+                            &stamp,
+                            &body,
+                            &plat,
+                            &scene,
+                            t_exp,
+                            None,
+                            &mut frame.pixels,
+                        )?;
+                    }
                 } else {
                     renderer.skip();
                     frames_out_of_view += 1;
                 }
             }
-            let out = pipeline.detect(now, &frame, &app.poses);
+            let out = match job {
+                Some((stamp, body, plat)) => {
+                    let mut src = OnDemand {
+                        renderer: &mut renderer,
+                        scene: &scene,
+                        frame: &mut frame,
+                        stamp,
+                        body,
+                        plat,
+                        rendered: None,
+                        error: None,
+                    };
+                    let out = pipeline.detect_pixels(now, &mut src, &app.poses);
+                    if let Some(e) = src.error {
+                        return Err(e.into());
+                    }
+                    out
+                }
+                None => pipeline.detect(now, &frame, &app.poses),
+            };
             if visible_pending {
                 let st = &out.status;
                 let mut key = serde_json::to_value(st.outcome)

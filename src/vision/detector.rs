@@ -8,7 +8,7 @@
 //! as on the full frame.
 
 use super::error::VisionError;
-use super::frame::Frame;
+use super::frame::{Frame, FramePixels};
 use crate::params::{CameraParams, VisionParams};
 use apriltag::detector::QuadThresholds;
 use apriltag::{Detector, DetectorBuilder, Family, Image};
@@ -268,7 +268,18 @@ impl TagDetector {
         frame: &Frame,
         roi: Option<PixelRect>,
     ) -> Result<(&[TagObservation], DetectCounts), VisionError> {
-        self.search_crop(frame, roi, false)
+        self.search_crop(&mut &*frame, roi, false)
+    }
+
+    /// As [`Self::detect_in`] (`only` false) or [`Self::detect_in_only`] (`only` true), on a
+    /// frame whose pixels are asked for as they are read ([`FramePixels`]).
+    pub fn detect_pixels(
+        &mut self,
+        src: &mut dyn FramePixels,
+        roi: Option<PixelRect>,
+        only: bool,
+    ) -> Result<(&[TagObservation], DetectCounts), VisionError> {
+        self.search_crop(src, roi, only)
     }
 
     /// As [`Self::detect_in`], but a crop that gives no bundle tag is the answer: the bundle
@@ -279,19 +290,20 @@ impl TagDetector {
         frame: &Frame,
         roi: PixelRect,
     ) -> Result<(&[TagObservation], DetectCounts), VisionError> {
-        self.search_crop(frame, Some(roi), true)
+        self.search_crop(&mut &*frame, Some(roi), true)
     }
 
     fn search_crop(
         &mut self,
-        frame: &Frame,
+        src: &mut dyn FramePixels,
         roi: Option<PixelRect>,
         only: bool,
     ) -> Result<(&[TagObservation], DetectCounts), VisionError> {
-        frame.check(self.width_px, self.height_px)?;
         let crop = roi.and_then(|r| self.aligned_roi(&r));
         let mut roi_cut = false;
         if let Some(rect) = crop {
+            let frame = src.frame_with(Some(rect))?;
+            frame.check(self.width_px, self.height_px)?;
             self.copy_crop(frame, rect)?;
             let mut counts = DetectCounts {
                 roi: Some(rect),
@@ -317,6 +329,8 @@ impl TagDetector {
             }
             roi_cut = counts.roi_cut;
         }
+        let frame = src.frame_with(None)?;
+        frame.check(self.width_px, self.height_px)?;
         self.copy_full(frame);
         let mut counts = DetectCounts::default();
         self.run(None, &mut counts);

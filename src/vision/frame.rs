@@ -1,5 +1,6 @@
 //! A grayscale camera frame with its exposure time.
 
+use super::detector::PixelRect;
 use super::error::VisionError;
 
 /// One 8-bit grayscale frame (row-major, `width_px * height_px` bytes) and its exposure time.
@@ -49,5 +50,31 @@ impl Frame {
             });
         }
         Ok(())
+    }
+}
+
+/// A frame whose pixels may be produced on demand. The detector asks for the part it is about
+/// to read (a crop, then maybe the whole frame) just before reading it, so a lockstep simulator
+/// renders only what is searched; a camera frame has all its pixels already (`&Frame`).
+pub trait FramePixels {
+    /// Source's frame counter.
+    fn frame_id(&self) -> u64;
+    /// Middle of the exposure, s of autopilot time.
+    fn t_exposure_s(&self) -> f64;
+    /// The frame, with (at least) the pixels of `rect` valid, all of them for `None`.
+    fn frame_with(&mut self, rect: Option<PixelRect>) -> Result<&Frame, VisionError>;
+}
+
+impl FramePixels for &Frame {
+    fn frame_id(&self) -> u64 {
+        self.frame_id
+    }
+
+    fn t_exposure_s(&self) -> f64 {
+        self.t_exposure_s
+    }
+
+    fn frame_with(&mut self, _rect: Option<PixelRect>) -> Result<&Frame, VisionError> {
+        Ok(self)
     }
 }

@@ -102,7 +102,7 @@ pub use detector::{
     DetectCounts, PixelRect, TagDetector, TagObservation, APRILTAG_TO_OPENCV_OFFSET_PX,
 };
 pub use error::VisionError;
-pub use frame::Frame;
+pub use frame::{Frame, FramePixels};
 pub use gate::{GateMiss, PlatformPrior, ViewGate};
 pub use history::{PoseHistory, PoseLookupError, VehiclePose};
 pub use pipeline::{

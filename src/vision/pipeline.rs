@@ -4,7 +4,7 @@
 
 use super::detector::{DetectCounts, PixelRect, TagDetector, TagObservation};
 use super::error::VisionError;
-use super::frame::Frame;
+use super::frame::{Frame, FramePixels};
 use super::gate::{GateMiss, GateVerdict, PlatformPrior, ViewGate};
 use super::history::{PoseHistory, VehiclePose};
 use super::pnp::{BundlePnp, CameraPose};
@@ -381,18 +381,22 @@ impl VisionPipeline {
     /// Detects the bundle tags in `frame` (crop `roi` first) into `used`.
     fn search(
         &mut self,
-        frame: &Frame,
+        src: &mut dyn FramePixels,
         roi: Option<PixelRect>,
     ) -> Result<DetectCounts, VisionError> {
-        let (tags, counts) = self.detector.detect_in(frame, roi)?;
+        let (tags, counts) = self.detector.detect_pixels(src, roi, false)?;
         self.used.clear();
         self.used.extend_from_slice(tags);
         Ok(counts)
     }
 
     /// Detects the bundle tags in the crop `rect` only (the view gate's), into `used`.
-    fn search_only(&mut self, frame: &Frame, rect: PixelRect) -> Result<DetectCounts, VisionError> {
-        let (tags, counts) = self.detector.detect_in_only(frame, rect)?;
+    fn search_only(
+        &mut self,
+        src: &mut dyn FramePixels,
+        rect: PixelRect,
+    ) -> Result<DetectCounts, VisionError> {
+        let (tags, counts) = self.detector.detect_pixels(src, Some(rect), true)?;
         self.used.clear();
         self.used.extend_from_slice(tags);
         Ok(counts)
@@ -417,11 +421,23 @@ impl VisionPipeline {
     /// After a measurement the next frames are searched in a crop first ([`Self::roi_for`]);
     /// the full frame when the crop gives no bundle tag, in the same call.
     pub fn detect(&mut self, now_s: f64, frame: &Frame, poses: &PoseHistory) -> VisionOutput {
+        self.detect_pixels(now_s, &mut &*frame, poses)
+    }
+
+    /// As [`Self::detect`], on a frame whose pixels are asked for as the detector reads them
+    /// ([`FramePixels`]: a lockstep simulator renders only the crop that is searched).
+    pub fn detect_pixels(
+        &mut self,
+        now_s: f64,
+        src: &mut dyn FramePixels,
+        poses: &PoseHistory,
+    ) -> VisionOutput {
+        let (frame_id, t_exposure_s) = (src.frame_id(), src.t_exposure_s());
         let t0 = Instant::now();
         let mut status = VisionStatus {
-            frame_id: frame.frame_id,
-            t_exposure_s: frame.t_exposure_s,
-            age_s: now_s - frame.t_exposure_s,
+            frame_id,
+            t_exposure_s,
+            age_s: now_s - t_exposure_s,
             outcome: VisionOutcome::NoBundle,
             counts: DetectCounts::default(),
             tag_ids: Vec::new(),
@@ -442,7 +458,7 @@ impl VisionPipeline {
             fix: None,
             status,
         };
-        let gate_crop = match self.gate_verdict(frame.frame_id, frame.t_exposure_s, poses) {
+        let gate_crop = match self.gate_verdict(frame_id, t_exposure_s, poses) {
             Some(GateVerdict::Skip(miss)) => {
                 status.outcome = VisionOutcome::OutOfView;
                 status.gate = Some(miss);
@@ -453,15 +469,15 @@ impl VisionPipeline {
             }
             _ => None,
         };
-        let roi = self.roi_for(frame.frame_id);
+        let roi = self.roi_for(frame_id);
         let mut searched = match gate_crop {
-            Some(rect) => self.search_only(frame, rect),
-            None => self.search(frame, roi),
+            Some(rect) => self.search_only(src, rect),
+            None => self.search(src, roi),
         };
         if let Ok(c) = searched {
             if let Some(rect) = c.roi.filter(|_| !c.full_frame && !c.gate_crop) {
                 if !self.crop_covers_track(&rect) {
-                    searched = self.search(frame, None).map(|full| DetectCounts {
+                    searched = self.search(src, None).map(|full| DetectCounts {
                         roi: Some(rect),
                         roi_moved: true,
                         ..full
@@ -483,7 +499,7 @@ impl VisionPipeline {
             status.tag_ids = Vec::new();
             return done(status);
         }
-        let mut out = self.solve(frame.t_exposure_s, poses, &mut status);
+        let mut out = self.solve(t_exposure_s, poses, &mut status);
         // One tag with a wrong quad spoils the joint fit: drop the worst-fitting tag and retry.
         while matches!(out, Ok(None))
             && matches!(
@@ -503,14 +519,14 @@ impl VisionPipeline {
             };
             status.outlier_ids.push(self.used[worst].id);
             self.used.remove(worst);
-            out = self.solve(frame.t_exposure_s, poses, &mut status);
+            out = self.solve(t_exposure_s, poses, &mut status);
         }
         status.tag_ids = self.used.iter().map(|t| t.id).collect();
         status.pnp_us = t1.elapsed().as_secs_f64() * 1e6;
         match out {
             Ok(Some((m, fix))) => {
                 status.outcome = VisionOutcome::Measured;
-                self.update_track(frame.frame_id, &fix.camera_pose);
+                self.update_track(frame_id, &fix.camera_pose);
                 VisionOutput {
                     measurement: Some(m),
                     fix: Some(fix),

@@ -55,6 +55,34 @@ pub struct FrameInfo {
     pub frame_index: u64,
 }
 
+/// A rectangle of pixels, columns `x0..x1` and rows `y0..y1` (half-open).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PixelWindow {
+    /// First column.
+    pub x0: usize,
+    /// One past the last column.
+    pub x1: usize,
+    /// First row.
+    pub y0: usize,
+    /// One past the last row.
+    pub y1: usize,
+}
+
+impl PixelWindow {
+    /// Whether `other` lies inside this window.
+    pub fn contains(&self, other: &PixelWindow) -> bool {
+        self.x0 <= other.x0 && other.x1 <= self.x1 && self.y0 <= other.y0 && other.y1 <= self.y1
+    }
+}
+
+/// A frame begun by [`Renderer::begin_frame`]: its index and noise seed, so that its pixels can
+/// be rendered in parts ([`Renderer::render_window`]) and come out as one [`Renderer::render`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FrameStamp {
+    index: u64,
+    seed: u32,
+}
+
 /// Projected black-border corners of one tag.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TagCornersPx {
@@ -271,43 +299,8 @@ impl Renderer {
         t_s: f64,
         out: &mut [u8],
     ) -> Result<FrameInfo, CameraError> {
-        if out.len() != self.w * self.h {
-            return Err(CameraError::BufferSize {
-                expected: self.w * self.h,
-                got: out.len(),
-            });
-        }
-        scene.validate()?;
-        let blur = self.cfg.motion_blur && self.cfg.exposure_s > 0.0 && self.cfg.blur_samples > 1;
-        let frame_seed: u32 = self.rng.random();
-        if blur {
-            let n = self.cfg.blur_samples;
-            self.accum.fill(0.0);
-            let weight = 1.0 / n as f32;
-            for k in 0..n {
-                let dt = self.cfg.exposure_s * ((f64::from(k) + 0.5) / f64::from(n) - 0.5);
-                let (b, p) = (body.extrapolated(dt), platform.extrapolated(dt));
-                self.render_exposure(&b, &p, scene, Sink::Accum(weight));
-            }
-            let sigma = self.cfg.noise_sigma_grey as f32;
-            for (j, (row_out, row_in)) in out
-                .chunks_exact_mut(self.w)
-                .zip(self.accum.chunks_exact(self.w))
-                .enumerate()
-            {
-                let first = (j * self.w) as u32;
-                let idx = &mut self.idx_buf[..];
-                quantize_row(&self.noise, sigma, frame_seed, first, row_in, idx, row_out);
-            }
-        } else {
-            self.render_exposure(body, platform, scene, Sink::Out(out, frame_seed));
-        }
-        let info = FrameInfo {
-            t_exposure_mid_s: t_s,
-            exposure_s: self.cfg.exposure_s,
-            frame_index: self.frame_index,
-        };
-        self.frame_index += 1;
+        let stamp = self.begin_frame();
+        let (info, _) = self.render_window(&stamp, body, platform, scene, t_s, None, out)?;
         Ok(info)
     }
 
@@ -315,8 +308,103 @@ impl Renderer {
     /// [`Self::render`] would advance them, so the frames rendered afterwards are the same
     /// pixels as when every frame is rendered (a lockstep runner skips frames nobody searches).
     pub fn skip(&mut self) {
-        let _frame_seed: u32 = self.rng.random();
+        let _ = self.begin_frame();
+    }
+
+    /// Begins the next frame: draws its noise seed and takes its index, as [`Self::render`]
+    /// and [`Self::skip`] do. Its pixels are then rendered by [`Self::render_window`], in one
+    /// go or in parts.
+    pub fn begin_frame(&mut self) -> FrameStamp {
+        let stamp = FrameStamp {
+            index: self.frame_index,
+            seed: self.rng.random(),
+        };
         self.frame_index += 1;
+        stamp
+    }
+
+    /// Renders the pixels of `window` (the whole frame for `None`) of the frame `stamp` into
+    /// `out` (the whole frame's buffer) and leaves the others as they are. The window is first
+    /// widened to whole runs of the ground texture's mip selection (16 columns) and clipped to
+    /// the image; it is returned. Every pixel rendered is the one [`Self::render`] gives for
+    /// that frame (same noise, same mip levels, same supersampling): a lockstep runner renders
+    /// only what the detector reads.
+    #[allow(clippy::too_many_arguments)]
+    pub fn render_window(
+        &mut self,
+        stamp: &FrameStamp,
+        body: &BodyState,
+        platform: &PlatformPose,
+        scene: &SceneGeometry,
+        t_s: f64,
+        window: Option<PixelWindow>,
+        out: &mut [u8],
+    ) -> Result<(FrameInfo, PixelWindow), CameraError> {
+        if out.len() != self.w * self.h {
+            return Err(CameraError::BufferSize {
+                expected: self.w * self.h,
+                got: out.len(),
+            });
+        }
+        scene.validate()?;
+        let win = self.widened(window);
+        let blur = self.cfg.motion_blur && self.cfg.exposure_s > 0.0 && self.cfg.blur_samples > 1;
+        let frame_seed = stamp.seed;
+        if blur {
+            let n = self.cfg.blur_samples;
+            let w = self.w;
+            for row in self.accum.chunks_exact_mut(w).take(win.y1).skip(win.y0) {
+                row[win.x0..win.x1].fill(0.0);
+            }
+            let weight = 1.0 / n as f32;
+            for k in 0..n {
+                let dt = self.cfg.exposure_s * ((f64::from(k) + 0.5) / f64::from(n) - 0.5);
+                let (b, p) = (body.extrapolated(dt), platform.extrapolated(dt));
+                self.render_exposure(&b, &p, scene, Sink::Accum(weight), win);
+            }
+            let sigma = self.cfg.noise_sigma_grey as f32;
+            for j in win.y0..win.y1 {
+                let span = j * w + win.x0..j * w + win.x1;
+                let first = span.start as u32;
+                let idx = &mut self.idx_buf[..win.x1 - win.x0];
+                let (row_in, row_out) = (&self.accum[span.clone()], &mut out[span]);
+                quantize_row(&self.noise, sigma, frame_seed, first, row_in, idx, row_out);
+            }
+        } else {
+            self.render_exposure(body, platform, scene, Sink::Out(out, frame_seed), win);
+        }
+        let info = FrameInfo {
+            t_exposure_mid_s: t_s,
+            exposure_s: self.cfg.exposure_s,
+            frame_index: stamp.index,
+        };
+        Ok((info, win))
+    }
+
+    /// `window` (whole frame for `None`) clipped to the image, its columns widened to whole
+    /// runs of [`GROUND_CHUNK`] counted from column 0 (the mip level is chosen per run).
+    fn widened(&self, window: Option<PixelWindow>) -> PixelWindow {
+        let Some(r) = window else {
+            return PixelWindow {
+                x0: 0,
+                x1: self.w,
+                y0: 0,
+                y1: self.h,
+            };
+        };
+        let x1 = r.x1.min(self.w);
+        let y1 = r.y1.min(self.h);
+        let x0 = (r.x0.min(x1) / GROUND_CHUNK) * GROUND_CHUNK;
+        let x1 = x1
+            .div_ceil(GROUND_CHUNK)
+            .saturating_mul(GROUND_CHUNK)
+            .min(self.w);
+        PixelWindow {
+            x0,
+            x1,
+            y0: r.y0.min(y1),
+            y1,
+        }
     }
 
     fn frame_geom(
@@ -383,6 +471,7 @@ impl Renderer {
         platform: &PlatformPose,
         scene: &SceneGeometry,
         mut sink: Sink<'_>,
+        win: PixelWindow,
     ) {
         let g = self.frame_geom(body, platform, scene);
         self.texture
@@ -395,8 +484,18 @@ impl Renderer {
         // the others are supersampled (16 samples). Everything else is ground or sky.
         let (i0, i1, j0, j1) = self
             .platform_bbox(body, platform, scene)
+            .map(|(i0, i1, j0, j1)| {
+                let (i0, i1) = (i0.max(win.x0), i1.min(win.x1));
+                let (j0, j1) = (j0.max(win.y0), j1.min(win.y1));
+                if i0 < i1 && j0 < j1 {
+                    (i0, i1, j0, j1)
+                } else {
+                    (0, 0, 0, 0)
+                }
+            })
             .unwrap_or((0, 0, 0, 0));
         let stride = w + 1;
+        let cols = win.x1 - win.x0;
         let tags = &self.tags[..g.ntags];
         if j0 < j1 {
             let rays = &self.rays_corner[j0 * stride + i0..=j0 * stride + i1];
@@ -404,24 +503,24 @@ impl Renderer {
             platform_keys(&g, tags, rays, keys, &mut self.yz_buf[..=i1 - i0]);
         }
         let [ax, bx, ay, by] = self.affine;
-        for j in 0..self.h {
-            let row = &mut self.row_buf[..];
-            let idx = &mut self.idx_buf[..];
+        for j in win.y0..win.y1 {
+            let row = &mut self.row_buf[..cols];
+            let idx = &mut self.idx_buf[..cols];
             let in_rows = j >= j0 && j < j1;
             // Ground and sky for the whole row (vectorised); the platform overwrites its pixels.
             if self.rays_centre.is_empty() {
                 let y = ay * j as f32 + by;
                 let ray = |i: usize| (ax * (i as i32) as f32 + bx, y);
-                ground_row(&g, tex, row, idx, 0, ray);
+                ground_row(&g, tex, row, idx, win.x0, ray);
             } else {
                 let rays = &self.rays_centre[j * w..(j + 1) * w];
-                ground_row(&g, tex, row, idx, 0, |i| (rays[i][0], rays[i][1]));
+                ground_row(&g, tex, row, idx, win.x0, |i| (rays[i][0], rays[i][1]));
             }
             if in_rows {
                 let rays = &self.rays_corner[(j + 1) * stride + i0..=(j + 1) * stride + i1];
                 let keys = &mut self.keys_bot[..=i1 - i0];
                 platform_keys(&g, tags, rays, keys, &mut self.yz_buf[..=i1 - i0]);
-                for (k, px) in row[i0..i1].iter_mut().enumerate() {
+                for (k, px) in row[i0 - win.x0..i1 - win.x0].iter_mut().enumerate() {
                     let i = i0 + k;
                     let key = self.keys_top[k];
                     let uniform = key == self.keys_top[k + 1]
@@ -456,14 +555,14 @@ impl Renderer {
                 }
                 std::mem::swap(&mut self.keys_top, &mut self.keys_bot);
             }
+            let span = j * w + win.x0..j * w + win.x1;
             match &mut sink {
                 Sink::Out(out, seed) => {
-                    let row_out = &mut out[j * w..(j + 1) * w];
-                    let first = (j * w) as u32;
-                    quantize_row(&self.noise, sigma, *seed, first, row, idx, row_out);
+                    let first = span.start as u32;
+                    quantize_row(&self.noise, sigma, *seed, first, row, idx, &mut out[span]);
                 }
                 Sink::Accum(weight) => {
-                    for (a, v) in self.accum[j * w..(j + 1) * w].iter_mut().zip(row.iter()) {
+                    for (a, v) in self.accum[span].iter_mut().zip(row.iter()) {
                         *a += *weight * v;
                     }
                 }
