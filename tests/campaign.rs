@@ -26,6 +26,38 @@ fn without_wall(mut r: RunResult) -> RunResult {
     r
 }
 
+/// Given the bundled scenarios, when each is loaded with the params file that the campaign and
+/// the demo pick for it, then both load and agree on what the app is told of the simulated world:
+/// the camera (`load_options` checks it) and the blower field (frame and table); and every
+/// bundled params file validates.
+#[test]
+fn bundled_scenarios_and_their_params_agree() {
+    for name in ["static", "moving", "truck"] {
+        let file = dynland::demo::default_params_for(name);
+        let o = load_options(&file, name, None).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let (sim, app) = (&o.scenario.wind.blower, &o.params.wind);
+        assert_eq!(
+            format!("{:?}", sim.frame),
+            format!("{:?}", app.frame),
+            "{name}"
+        );
+        assert_eq!(sim.distance_m, app.distance_m, "{name}");
+        assert_eq!(sim.mean_mps, app.mean_mps, "{name}");
+        assert_eq!(sim.sigma_mps, app.sigma_mps, "{name}");
+        assert_eq!(sim.half_width_m, app.half_width_m, "{name}");
+    }
+    let mut n = 0;
+    for entry in std::fs::read_dir("params").expect("params/") {
+        let path = entry.expect("entry").path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            dynland::params::Params::load(&path)
+                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            n += 1;
+        }
+    }
+    assert!(n >= 3, "{n} params files");
+}
+
 #[test]
 fn same_seed_gives_the_same_run_twice() {
     let opts = short_options(9.0);
