@@ -5,7 +5,7 @@
 //! Geometry: with P the platform reference point and u the heading unit vector,
 //! l = −(p − P)·u (distance behind the plate) and the lateral offset d = |(p − P)·u⊥|. Inside
 //! the table (`distance_m[0] <= l <= distance_m[last]`) the values are interpolated linearly; for
-//! 0 <= l < distance_m[0] (over the deck) the first entry holds; beyond the last entry the wind
+//! `0 <= l < distance_m[0]` (over the deck) the first entry holds; beyond the last entry the wind
 //! fades linearly to zero over one table spacing; in front of the plate (l < 0) or beyond
 //! `half_width_m` sideways only the ambient wind remains.
 //!
