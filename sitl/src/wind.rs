@@ -83,14 +83,14 @@ impl WindField {
             return (0.0, 0.0);
         }
         if l_m < 0.0 {
-            let f = smoothstep(1.0 + l_m / FRONT_TAPER_M);
+            let f = self.fade(l_m);
             return (b.mean_mps[0] * f, b.sigma_mps[0] * f);
         }
         if l_m <= d[0] {
             return (b.mean_mps[0], b.sigma_mps[0]);
         }
         if l_m >= d[n - 1] {
-            let f = smoothstep(1.0 - (l_m - d[n - 1]) / b.far_taper_m);
+            let f = self.fade(l_m);
             return (b.mean_mps[n - 1] * f, b.sigma_mps[n - 1] * f);
         }
         let i = d.partition_point(|&x| x <= l_m).clamp(1, n - 1);
@@ -102,7 +102,7 @@ impl WindField {
     }
 
     /// Fraction of the field present at distance `l_m` behind the plate: 1 over the table,
-    /// the front and far tapers of [`Self::profile`] outside it (0..1).
+    /// the front and far tapers outside it, which [`Self::profile`] applies too (0..1).
     fn fade(&self, l_m: f64) -> f64 {
         let b = &self.cfg.blower;
         let Some(&last) = b.distance_m.last() else {

@@ -295,23 +295,19 @@ impl FramePixels for OnDemand<'_> {
     }
 
     fn frame_with(&mut self, rect: Option<PixelRect>) -> Result<&Frame, VisionError> {
-        let want = rect.map(|r| PixelWindow {
+        let r = rect.unwrap_or(PixelRect {
+            x0: 0,
+            y0: 0,
+            width: self.frame.width_px,
+            height: self.frame.height_px,
+        });
+        let want = PixelWindow {
             x0: r.x0 as usize,
             x1: (r.x0 + r.width) as usize,
             y0: r.y0 as usize,
             y1: (r.y0 + r.height) as usize,
-        });
-        let covered = match (self.rendered, want) {
-            (Some(done), Some(w)) => done.contains(&w),
-            (Some(done), None) => {
-                done.x0 == 0
-                    && done.y0 == 0
-                    && done.x1 == self.frame.width_px as usize
-                    && done.y1 == self.frame.height_px as usize
-            }
-            (None, _) => false,
         };
-        if !covered {
+        if !self.rendered.is_some_and(|done| done.contains(&want)) {
             let t_s = self.frame.t_exposure_s;
             match self.renderer.render_window(
                 &self.stamp,
@@ -319,7 +315,7 @@ impl FramePixels for OnDemand<'_> {
                 &self.plat,
                 self.scene,
                 t_s,
-                want,
+                Some(want),
                 &mut self.frame.pixels,
             ) {
                 Ok((_, done)) => self.rendered = Some(done),

@@ -80,13 +80,8 @@ impl WindModel {
                 );
             }
         }
-        let spacing = d[n - 1] - d[n - 2];
-        let fade = 1.0 - (l - d[n - 1]) / spacing;
-        if fade <= 0.0 {
-            (0.0, 0.0)
-        } else {
-            (w.mean_mps[n - 1] * fade, w.sigma_mps[n - 1] * fade)
-        }
+        let fade = self.presence(l);
+        (w.mean_mps[n - 1] * fade, w.sigma_mps[n - 1] * fade)
     }
 
     /// Wind at the UAV position `p_ned_m` given the platform estimate.
