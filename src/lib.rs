@@ -7,17 +7,24 @@
 //! - [`planning`]: the convex MPC trajectory planner (paper II-B, eq. 1);
 //! - [`control`]: the boundary-layer sliding controller and the attitude/thrust mapping (II-C);
 //! - [`fsm`]: the Stand By / Search / Landing / End state machine with failsafes (II-A);
-//! - [`vision`]: AprilTag bundle detection and the platform pose from camera pixels (II-E).
+//! - [`vision`]: AprilTag bundle detection and the platform pose from camera pixels (II-E);
+//! - [`lander`]: the flight core block (EKF + FSM + planner + BLSC);
+//! - [`node`]: the companion node around it (autopilot state, mission, measurement intake):
+//!   MAVLink messages in, MAVLink messages and log records out.
+//!
+//! The one I/O shell of this crate is [`app`] (`dynland fly`: links, wall clock, camera threads,
+//! log). The workstation tools (campaign, demo, benchmarks) are the `dynland-tools` crate, which
+//! drives the same node against the bundled simulator; this crate does not depend on it.
 
 pub mod app;
-pub mod campaign;
+pub mod cli;
 pub mod control;
-pub mod demo;
 pub mod estimation;
 pub mod fsm;
 pub mod geo;
 pub mod lander;
 pub mod log;
+pub mod node;
 pub mod params;
 pub mod planning;
 pub mod plot;

@@ -347,8 +347,12 @@ pub enum FailsafeAction {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AppParams {
-    /// Autopilot link, `udpin:IP:PORT` (listen; answer the sender) or `udpout:IP:PORT`.
+    /// Autopilot link: `udpin:IP:PORT` (listen; answer the sender), `udpout:IP:PORT` or
+    /// `serial:DEVICE:BAUD` (e.g. a Pixhawk's TELEM2 at 921600).
     pub autopilot: String,
+    /// The ground vehicle's link when it is another one (its own radio), same forms; empty: the
+    /// ground vehicle talks on the autopilot's link.
+    pub ground_vehicle_link: String,
     /// MAVLink system id of the autopilot; messages from other ids are ignored and counted.
     pub autopilot_sysid: u8,
     /// MAVLink system id of the ground vehicle (GLOBAL_POSITION_INT source).
@@ -977,18 +981,22 @@ impl Params {
             ));
         }
         let a = &self.app;
-        let link_ok = ["udpin:", "udpout:"].iter().any(|p| {
-            a.autopilot.strip_prefix(p).is_some_and(|r| {
-                r.rsplit_once(':')
-                    .is_some_and(|(_, port)| port.parse::<u16>().is_ok())
-            })
-        });
-        if !link_ok {
+        let link_forms = "udpin:IP:PORT, udpout:IP:PORT or serial:DEVICE:BAUD";
+        if let Err(e) = crate::app::transport::LinkUrl::parse(&a.autopilot) {
             return Err(invalid(
                 "app.autopilot",
                 format!("\"{}\"", a.autopilot),
-                "udpin:IP:PORT or udpout:IP:PORT",
+                format!("{link_forms} ({})", e.problem),
             ));
+        }
+        if !a.ground_vehicle_link.is_empty() {
+            if let Err(e) = crate::app::transport::LinkUrl::parse(&a.ground_vehicle_link) {
+                return Err(invalid(
+                    "app.ground_vehicle_link",
+                    format!("\"{}\"", a.ground_vehicle_link),
+                    format!("empty (the autopilot's link), or {link_forms} ({})", e.problem),
+                ));
+            }
         }
         if a.autopilot_sysid == 0 || a.ground_vehicle_sysid == 0 || a.own_sysid == 0 {
             return Err(invalid("app.*_sysid", 0, "[1, 255]"));

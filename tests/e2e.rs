@@ -8,7 +8,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use dynland::app::link;
+use dynland::node::link;
 use mavlink::dialects::common::{self as c, MavMessage};
 use serde_json::Value;
 use std::io::{BufRead, BufReader, Read, Write};

@@ -15,12 +15,8 @@ use std::time::{Duration, Instant};
 
 use clap::{Parser, ValueEnum};
 use dynland_sitl::link::{LinkError, UdpLink};
-use dynland_sitl::px4::{
-    AttitudeCommand, GlobalPosition, OffboardLossAction, Outgoing, Px4Config, Px4Emulator,
-    Px4Event, RoverConfig, RoverEmulator, RoverFix, VehicleTruth,
-};
-use dynland_sitl::{AttitudeSetpoint, ContactState, Outcome, Scenario, World};
-use nalgebra::Vector3;
+use dynland_sitl::px4::{OffboardLossAction, Px4Config, Px4Event, RoverConfig};
+use dynland_sitl::{Outcome, Scenario, StepOutput, StepperConfig, World, WorldStepper};
 use serde_json::json;
 
 /// Where the ground vehicle's MAVLink goes.
@@ -154,7 +150,7 @@ enum RunError {
     #[error(transparent)]
     Link(#[from] LinkError),
     #[error(transparent)]
-    Px4(#[from] dynland_sitl::px4::Px4ConfigError),
+    Stepper(#[from] dynland_sitl::StepperError),
     #[error("{0}")]
     Usage(String),
     #[error(transparent)]
@@ -187,11 +183,15 @@ fn run(cli: &Cli) -> Result<ExitCode, RunError> {
         scenario.limits.time_limit_s = t;
     }
     let scenario_camera = scenario.camera.clone();
-    let mut world = World::new(&scenario, cli.seed)?;
-    let origin = world.geodetic_origin();
-
+    let camera_cfg = if cli.no_camera {
+        None
+    } else {
+        Some(match (&cli.camera_config, &scenario_camera) {
+            (None, Some(c)) => c.clone(),
+            (path, _) => camera::load_config(path.as_deref())?,
+        })
+    };
     let mut px4_cfg = Px4Config {
-        hover_thrust_norm: world.hover_thrust_norm(),
         offboard_loss_action: match cli.offboard_loss {
             LossAction::Hold => OffboardLossAction::Hold,
             LossAction::Land => OffboardLossAction::Land,
@@ -202,16 +202,19 @@ fn run(cli: &Cli) -> Result<ExitCode, RunError> {
     px4_cfg.rates.local_position_ned_hz = cli.telemetry_hz;
     px4_cfg.rates.attitude_quaternion_hz = cli.telemetry_hz;
     px4_cfg.rates.attitude_hz = cli.telemetry_hz;
-    let mut px4 = Px4Emulator::new(&px4_cfg)?;
-    let mut rover = RoverEmulator::new(&RoverConfig {
-        system_id: cli.rover_sysid,
-        ..RoverConfig::default()
-    });
-    if cli.rover_sysid == px4_cfg.system_id {
-        return Err(RunError::Usage(
-            "--rover-sysid must differ from the autopilot's system id 1".into(),
-        ));
-    }
+    let mut sim = WorldStepper::new(
+        &scenario,
+        cli.seed,
+        &StepperConfig {
+            px4: px4_cfg,
+            px4_hover_from_world: true,
+            rover: RoverConfig {
+                system_id: cli.rover_sysid,
+                ..RoverConfig::default()
+            },
+            camera: camera_cfg.clone(),
+        },
+    )?;
 
     let peer = |port: u16| (port != 0).then(|| loopback(port));
     let mut offboard = UdpLink::bind(
@@ -228,19 +231,14 @@ fn run(cli: &Cli) -> Result<ExitCode, RunError> {
             peer(cli.gcs_port),
         )?)
     };
-    let mut camera = if cli.no_camera {
-        None
-    } else {
-        let cfg = match (&cli.camera_config, &scenario_camera) {
-            (None, Some(c)) => c.clone(),
-            (path, _) => camera::load_config(path.as_deref())?,
-        };
-        Some(camera::CameraShell::start(
+    let mut camera = match (&camera_cfg, sim.scene()) {
+        (Some(cfg), Some(scene)) => Some(camera::CameraShell::start(
             loopback(cli.camera_port),
-            &cfg,
-            &world,
+            cfg,
+            scene,
             cli.seed,
-        )?)
+        )?),
+        _ => None,
     };
 
     let stop = Arc::new(AtomicBool::new(false));
@@ -259,7 +257,7 @@ fn run(cli: &Cli) -> Result<ExitCode, RunError> {
         "camera_port": camera.as_ref().map(|c| c.local_addr().port()),
         "autopilot_sysid": px4_cfg.system_id,
         "rover_sysid": cli.rover_sysid,
-        "hover_thrust": world.hover_thrust_norm(),
+        "hover_thrust": sim.world().hover_thrust_norm(),
     });
     eprintln!("{ready}");
 
@@ -269,17 +267,18 @@ fn run(cli: &Cli) -> Result<ExitCode, RunError> {
     let mut ending: Option<f64> = None;
     let mut wall_shift = Duration::ZERO;
     let mut lag_events = 0u64;
+    let mut step = StepOutput::default();
     let end = loop {
         if stop.load(Ordering::SeqCst) {
             break End::Interrupted;
         }
-        let now = world.time_s();
+        let now = sim.time_s();
 
         // Receive and answer on the link each message came from.
         rx.clear();
         offboard.recv_all(&mut rx)?;
         for (h, m) in &rx {
-            for (oh, om) in px4.handle(now, h, m) {
+            for (oh, om) in sim.handle(h, m) {
                 if !cli.quiet {
                     log_ack(now, h, &om);
                 }
@@ -290,7 +289,7 @@ fn run(cli: &Cli) -> Result<ExitCode, RunError> {
             rx.clear();
             g.recv_all(&mut rx)?;
             for (h, m) in &rx {
-                for (oh, om) in px4.handle(now, h, m) {
+                for (oh, om) in sim.handle(h, m) {
                     if !cli.quiet {
                         log_ack(now, h, &om);
                     }
@@ -298,45 +297,21 @@ fn run(cli: &Cli) -> Result<ExitCode, RunError> {
                 }
             }
         }
-        for ev in px4.take_events() {
+
+        sim.step(dt, &mut step)?;
+        let now = sim.time_s();
+        for ev in &step.events {
             if !cli.quiet {
-                log_event(&ev);
+                log_event(ev);
             }
         }
-
-        // Drive the world with the autopilot's outputs, step it.
-        world.set_armed(px4.armed());
-        if let Err(e) = world.set_setpoint(to_world_setpoint(&px4.attitude_command())) {
-            eprintln!("dynland-sitl: setpoint rejected by the world: {e}");
-        }
-        world.step(dt)?;
-        let now = world.time_s();
-
-        // Autopilot and ground vehicle telemetry.
-        let truth = truth_of(&world, &origin);
-        let mut out: Vec<Outgoing> = px4.tick(now, &truth);
-        for (oh, om) in &out {
+        for (oh, om) in &step.autopilot {
             offboard.send(*oh, om)?;
             if let Some(g) = gcs.as_mut() {
                 g.send(*oh, om)?;
             }
         }
-        out.clear();
-        out.extend(rover.tick(now));
-        while let Some(fix) = world.poll_gps() {
-            let p = Vector3::new(fix.p_ne_m.x, fix.p_ne_m.y, fix.d_m);
-            let g = origin.ned_to_geodetic(&p);
-            out.push(rover.fix_message(&RoverFix {
-                t_s: fix.t_s,
-                lat_deg: g.lat_rad.to_degrees(),
-                lon_deg: g.lon_rad.to_degrees(),
-                alt_m: g.alt_m,
-                relative_alt_m: -fix.d_m,
-                v_ned_mps: [fix.v_ne_mps.x, fix.v_ne_mps.y, 0.0],
-                heading_rad: fix.heading_rad,
-            }));
-        }
-        for (oh, om) in &out {
+        for (oh, om) in &step.rover {
             if matches!(cli.rover_link, RoverLink::Offboard | RoverLink::Both) {
                 offboard.send(*oh, om)?;
             }
@@ -346,14 +321,13 @@ fn run(cli: &Cli) -> Result<ExitCode, RunError> {
                 }
             }
         }
-
-        if let Some(c) = camera.as_mut() {
-            c.step(&mut world);
+        if let (Some(c), Some(f)) = (camera.as_mut(), step.frame.as_ref()) {
+            c.publish(f);
         }
 
         // The outcome is latched by the world; the links stay up for `--linger-s` more so
         // that the app sees the touchdown and can disarm.
-        if let Some(o) = world.outcome() {
+        if let Some(o) = sim.world().outcome() {
             let t_end = *ending.get_or_insert(now + cli.linger_s);
             if now + 1e-9 >= t_end {
                 break End::Outcome(o);
@@ -379,12 +353,12 @@ fn run(cli: &Cli) -> Result<ExitCode, RunError> {
         }
     };
 
-    let sim_time_s = world.time_s();
-    let report = outcome_json(&end, &world, cli.seed, sim_time_s);
+    let sim_time_s = sim.time_s();
+    let report = outcome_json(&end, sim.world(), cli.seed, sim_time_s);
     if cli.json {
         println!("{report}");
     } else {
-        println!("{}", outcome_text(&end, &world, sim_time_s));
+        println!("{}", outcome_text(&end, sim.world(), sim_time_s));
     }
     Ok(match end {
         End::Outcome(o) if o.is_landed() => ExitCode::SUCCESS,
@@ -419,32 +393,6 @@ fn log_event(ev: &Px4Event) {
         }
     };
     eprintln!("{line}");
-}
-
-fn to_world_setpoint(c: &AttitudeCommand) -> AttitudeSetpoint {
-    AttitudeSetpoint {
-        q_ned_frd: c.q_ned_frd,
-        thrust_norm: c.thrust_norm,
-        body_rates_frd_radps: c.body_rates_frd_radps,
-        yaw_rate_ff_radps: c.yaw_rate_ff_radps,
-    }
-}
-
-fn truth_of(world: &World, origin: &dynland_sitl::GeodeticOrigin) -> VehicleTruth {
-    let s = world.quad_state();
-    let g = origin.ned_to_geodetic(&s.p_ned_m);
-    VehicleTruth {
-        p_ned_m: s.p_ned_m,
-        v_ned_mps: s.v_ned_mps,
-        q_ned_frd: s.q_ned_frd,
-        omega_frd_radps: s.omega_frd_radps,
-        in_contact: s.contact != ContactState::Airborne,
-        global: Some(GlobalPosition {
-            lat_deg: g.lat_rad.to_degrees(),
-            lon_deg: g.lon_rad.to_degrees(),
-            alt_m: g.alt_m,
-        }),
-    }
 }
 
 fn outcome_name(end: &End) -> &'static str {
@@ -515,9 +463,9 @@ fn outcome_text(end: &End, world: &World, sim_time_s: f64) -> String {
 }
 
 mod camera {
-    //! The camera shell: at every frame time (simulated clock) it notes whether a tag is fully in
-    //! view (for the outcome's first-visibility time) and, when a client is connected, hands
-    //! the poses to a render thread that encodes the `DLF1` frame and publishes it. A render
+    //! The camera shell: for every frame the world stepper says is due, when a client is
+    //! connected, it hands the poses to a render thread that encodes the `DLF1` frame and
+    //! publishes it. A render
     //! thread that is still busy makes the frame be dropped (latest wins): the simulation loop
     //! never waits for the camera.
 
@@ -529,8 +477,7 @@ mod camera {
     use dynland_sitl::camera::{BodyState, CameraConfig, PlatformPose, Renderer, SceneGeometry};
     use dynland_sitl::link::frames::encode_gray8_frame;
     use dynland_sitl::link::{FrameServer, LinkError};
-    use dynland_sitl::view::{camera_poses, scene_of};
-    use dynland_sitl::World;
+    use dynland_sitl::FrameDue;
 
     /// What a frame needs, at its exposure time.
     struct Job {
@@ -540,15 +487,10 @@ mod camera {
         platform: PlatformPose,
     }
 
-    /// The camera's server, schedule and render thread.
+    /// The camera's server and render thread.
     pub struct CameraShell {
         addr: SocketAddr,
         server: Arc<std::sync::Mutex<FrameServer>>,
-        fps: f64,
-        next_frame: u64,
-        scene: SceneGeometry,
-        /// Projection-only copy of the renderer (tag visibility).
-        probe: Renderer,
         jobs: SyncSender<Job>,
         pub skipped: u64,
     }
@@ -597,13 +539,10 @@ mod camera {
         pub fn start(
             addr: SocketAddr,
             cfg: &CameraConfig,
-            world: &World,
+            scene: &SceneGeometry,
             seed: u64,
         ) -> Result<Self, CameraShellError> {
-            let scene = scene_of(world);
-            scene.validate()?;
             let mut renderer = Renderer::with_seed(cfg, seed)?;
-            let probe = renderer.clone();
             let server = FrameServer::bind(addr)?;
             let addr = server.local_addr();
             let server = Arc::new(std::sync::Mutex::new(server));
@@ -638,10 +577,6 @@ mod camera {
             Ok(Self {
                 addr,
                 server,
-                fps: cfg.fps_hz,
-                next_frame: 0,
-                scene,
-                probe,
                 jobs: tx,
                 skipped: 0,
             })
@@ -652,39 +587,17 @@ mod camera {
             self.addr
         }
 
-        /// At each frame time passed: tag visibility, and a render job if anyone watches.
-        pub fn step(&mut self, world: &mut World) {
-            let now = world.time_s();
-            let frame_t = |k: u64| k as f64 / self.fps;
-            if now + 1e-9 < frame_t(self.next_frame) {
-                return;
-            }
-            // Frames whose time has passed by more than one period are skipped.
-            while frame_t(self.next_frame + 1) <= now + 1e-9 {
-                self.next_frame += 1;
-            }
-            let k = self.next_frame;
-            self.next_frame += 1;
-            let (body, platform) = camera_poses(world);
-            if world.first_tag_visible_s().is_none() {
-                let visible = self
-                    .probe
-                    .tag_corners_px(&body, &platform, &self.scene)
-                    .iter()
-                    .any(|t| t.visible());
-                if visible {
-                    world.note_first_tag_visible(now);
-                }
-            }
+        /// A frame the world stepper says is due: a render job if anyone watches.
+        pub fn publish(&mut self, f: &FrameDue) {
             let watched = self.server.lock().map(|s| s.has_clients()).unwrap_or(false);
             if !watched {
                 return;
             }
             let job = Job {
-                frame_id: k,
-                t_s: now,
-                body,
-                platform,
+                frame_id: f.frame_id,
+                t_s: f.t_s,
+                body: f.body,
+                platform: f.platform,
             };
             match self.jobs.try_send(job) {
                 Ok(()) => {}

@@ -1,10 +1,6 @@
-//! The networked companion app (I/O shell): MAVLink to the autopilot and the ground vehicle,
-//! camera frames, the clock, and the flight log. The flight core it drives is pure.
+//! The networked shell of the companion node (I/O): the MAVLink links ([`transport`]: UDP or a
+//! serial port), the wall clock, the camera threads and the flight log ([`fly`]). Everything it
+//! drives is pure: [`crate::node::CompanionNode`].
 
-pub mod autopilot;
-pub mod clock;
 pub mod fly;
-pub mod handshake;
-pub mod link;
-pub mod mission;
-pub mod telemetry;
+pub mod transport;

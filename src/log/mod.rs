@@ -99,6 +99,22 @@ impl FlightLog {
         }
     }
 
+    /// Writes one [`records::Record`] on its topic at time `t_s`.
+    pub fn write_record(&mut self, t_s: f64, record: &records::Record) -> Result<(), LogError> {
+        use records::Record as R;
+        let topic = record.topic();
+        match record {
+            R::Vehicle(r) => self.write(topic, t_s, r),
+            R::Reference(r) => self.write(topic, t_s, r),
+            R::Plan(r) => self.write(topic, t_s, r),
+            R::Platform(r) => self.write(topic, t_s, r),
+            R::Measurement(r) => self.write(topic, t_s, r),
+            R::Fsm(r) => self.write(topic, t_s, r),
+            R::Setpoint(r) => self.write(topic, t_s, r),
+            R::Event(r) => self.write(topic, t_s, r),
+        }
+    }
+
     /// Writes one record on `topic` at time `t_s` (core time base, s).
     pub fn write<T: Serialize + JsonSchema>(
         &mut self,

@@ -152,3 +152,40 @@ pub struct EventRecord {
     /// Details.
     pub message: String,
 }
+
+/// One flight-log record of any channel, as the companion node produces them.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Record {
+    /// [`topics::VEHICLE`].
+    Vehicle(VehicleRecord),
+    /// [`topics::REFERENCE`].
+    Reference(ReferenceRecord),
+    /// [`topics::PLAN`].
+    Plan(PlanRecord),
+    /// [`topics::PLATFORM`].
+    Platform(PlatformRecord),
+    /// [`topics::MEASUREMENT`].
+    Measurement(MeasurementRecord),
+    /// [`topics::FSM`].
+    Fsm(FsmRecord),
+    /// [`topics::SETPOINT`].
+    Setpoint(SetpointRecord),
+    /// [`topics::EVENT`].
+    Event(EventRecord),
+}
+
+impl Record {
+    /// The record's topic.
+    pub fn topic(&self) -> &'static str {
+        match self {
+            Record::Vehicle(_) => topics::VEHICLE,
+            Record::Reference(_) => topics::REFERENCE,
+            Record::Plan(_) => topics::PLAN,
+            Record::Platform(_) => topics::PLATFORM,
+            Record::Measurement(_) => topics::MEASUREMENT,
+            Record::Fsm(_) => topics::FSM,
+            Record::Setpoint(_) => topics::SETPOINT,
+            Record::Event(_) => topics::EVENT,
+        }
+    }
+}

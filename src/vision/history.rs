@@ -63,6 +63,11 @@ impl PoseHistory {
         }
     }
 
+    /// Forgets every pose (keeps the capacity).
+    pub fn clear(&mut self) {
+        self.poses.clear();
+    }
+
     /// Number of poses kept.
     pub fn len(&self) -> usize {
         self.poses.len()

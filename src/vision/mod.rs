@@ -87,7 +87,6 @@
 //! bindings stay valid. Fallback without libapriltag-dev: `APRILTAG_SYS_METHOD=raw,static`
 //! builds the crate's bundled 3.2 source (then the build script adds nothing).
 
-pub mod bench;
 mod detector;
 mod error;
 mod frame;

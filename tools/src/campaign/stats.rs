@@ -1,6 +1,6 @@
 //! Campaign statistics: success rate with a Wilson interval, quantiles, the summary.
 
-use super::runner::RunResult;
+use super::result::{RunOutcome, RunResult};
 use serde::Serialize;
 
 /// 95 % two-sided normal quantile.
@@ -89,13 +89,13 @@ pub struct Summary {
 /// Summarises runs.
 pub fn summarize(runs: &[RunResult]) -> Summary {
     let n = runs.len();
-    let landed: Vec<&RunResult> = runs.iter().filter(|r| r.outcome == "landed").collect();
+    let landed: Vec<&RunResult> = runs.iter().filter(|r| r.outcome == RunOutcome::Landed).collect();
     let (lo, hi) = wilson_95(landed.len(), n);
     let mut outcomes: Vec<(String, usize)> = vec![];
     for r in runs {
-        match outcomes.iter_mut().find(|(k, _)| *k == r.outcome) {
+        match outcomes.iter_mut().find(|(k, _)| k == r.outcome.name()) {
             Some((_, c)) => *c += 1,
-            None => outcomes.push((r.outcome.clone(), 1)),
+            None => outcomes.push((r.outcome.name().to_string(), 1)),
         }
     }
     outcomes.sort();

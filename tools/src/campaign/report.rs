@@ -9,10 +9,10 @@
 //! - `report.md`: runs, success and interval, landing time p50/p95, touchdown error p95,
 //!   real-time factor per group.
 
-use super::runner::RunResult;
+use super::result::{RunOutcome, RunResult};
 use super::stats::{self, Summary};
 use super::{read_runs, CampaignError};
-use crate::plot::{load_font, PlotError};
+use dynland::plot::{load_font, PlotError};
 use plotters::prelude::*;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -261,7 +261,7 @@ fn touchdown_png(groups: &[Group], out: &Path) -> Result<(), CampaignError> {
             .draw_series(
                 g.runs
                     .iter()
-                    .filter(|r| r.outcome == "landed")
+                    .filter(|r| r.outcome == RunOutcome::Landed)
                     .filter_map(|r| r.outcome_offset_plat_m)
                     .map(|o| Circle::new((o[1], o[0]), 3, c.mix(0.6).filled())),
             )

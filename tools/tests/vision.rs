@@ -5,7 +5,7 @@
 
 use dynland::estimation::MeasurementSource;
 use dynland::params::PnpMethod;
-use dynland::vision::bench::{self, render_shots, RenderedFrame, Shot};
+use dynland_tools::vision_bench::{self, render_shots, RenderedFrame, Shot};
 use dynland::vision::source::{encode_header, FrameSource, SitlSource, SourceError};
 use dynland::vision::worker::{VisionEvent, VisionWorker};
 use dynland::vision::{

@@ -3,8 +3,8 @@
 //! then prints the outcome (the simulator's truth next to the app's own view) and writes the log
 //! and the plot.
 
-use crate::app::fly::{fly, FlyEnd, FlyOptions, FlyReport};
-use crate::params::{ControllerVariant, Params};
+use dynland::app::fly::{fly, FlyEnd, FlyOptions, FlyReport};
+use dynland::params::{ControllerVariant, Params};
 use serde::Serialize;
 use std::io::{BufRead, BufReader, Read};
 use std::net::{TcpListener, UdpSocket};
@@ -69,7 +69,7 @@ pub enum DemoError {
     Sim(String),
     /// The app failed to set up.
     #[error(transparent)]
-    App(#[from] crate::app::fly::AppError),
+    App(#[from] dynland::app::fly::AppError),
 }
 
 fn free_udp_port() -> Result<u16, DemoError> {
@@ -278,7 +278,7 @@ pub async fn run(opts: DemoOptions) -> Result<DemoOutcome, DemoError> {
         .unwrap_or(serde_json::Value::Null);
     let landed = sim_json.get("outcome").and_then(|o| o.as_str()) == Some("landed");
     let num = |k: &str| sim_json.get(k).and_then(|v| v.as_f64());
-    let plot = match crate::plot::plot(&log_path, &plot_path) {
+    let plot = match dynland::plot::plot(&log_path, &plot_path) {
         Ok(_) => Some(plot_path),
         Err(e) => {
             eprintln!("dynland demo: no plot: {e}");
@@ -303,4 +303,109 @@ pub async fn run(opts: DemoOptions) -> Result<DemoOutcome, DemoError> {
         plot,
         app: report,
     })
+}
+
+/// `dynland demo` arguments.
+#[derive(clap::Args, Debug, Clone)]
+pub struct DemoArgs {
+    /// Scenario: static, moving, truck, or a scenario file.
+    #[arg(long, default_value = "moving")]
+    pub scenario: String,
+    /// Params file (default: `params/<scenario>.toml` if it exists, e.g. the truck's, else
+    /// `params/default.toml`).
+    #[arg(long)]
+    pub params: Option<PathBuf>,
+    /// Simulator seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Controller variant override.
+    #[arg(long, value_enum)]
+    pub controller: Option<dynland::cli::Variant>,
+    /// Output directory (log, plot).
+    #[arg(long, default_value = "out")]
+    pub out: PathBuf,
+    /// Wall-time limit of the flight, s.
+    #[arg(long, default_value_t = 90.0)]
+    pub time_limit_s: f64,
+    /// Print the outcome as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl Default for DemoArgs {
+    /// The main job: the moving platform, seed 0, the shipped params.
+    fn default() -> Self {
+        Self {
+            scenario: "moving".into(),
+            params: None,
+            seed: 0,
+            controller: None,
+            out: PathBuf::from("out"),
+            time_limit_s: 90.0,
+            json: false,
+        }
+    }
+}
+
+/// Runs `dynland demo` and prints its outcome; `Ok(true)` when it landed.
+pub fn run_cli(a: DemoArgs) -> Result<bool, String> {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| format!("tokio runtime: {e}"))?;
+    let params_file = a
+        .params
+        .clone()
+        .unwrap_or_else(|| default_params_for(&a.scenario));
+    let o = rt
+        .block_on(run(DemoOptions {
+            params_file,
+            scenario: a.scenario.clone(),
+            seed: a.seed,
+            variant: a.controller.map(Into::into),
+            out_dir: a.out,
+            time_limit_s: a.time_limit_s,
+        }))
+        .map_err(|e| e.to_string())?;
+    if a.json {
+        println!("{}", serde_json::to_string(&o).map_err(|e| e.to_string())?);
+        return Ok(o.landed);
+    }
+    let f = |v: Option<f64>, unit: &str| v.map_or("-".to_string(), |x| format!("{x:.2} {unit}"));
+    println!(
+        "scenario:              {} (seed {}, {} BLSC)",
+        o.scenario, o.seed, o.controller
+    );
+    println!(
+        "landed:                {}",
+        if o.landed { "yes" } else { "no" }
+    );
+    println!(
+        "simulator outcome:     {}",
+        o.sim.get("outcome").and_then(|v| v.as_str()).unwrap_or("?")
+    );
+    println!(
+        "first detection:       {} after take-off handshake",
+        f(o.first_detection_s, "s")
+    );
+    println!(
+        "landing time:          {} after first detection",
+        f(o.landing_time_s, "s")
+    );
+    println!(
+        "touchdown error:       {} (from the deck centre)",
+        f(o.touchdown_error_m, "m")
+    );
+    println!(
+        "touchdown rel. speed:  {}",
+        f(o.touchdown_rel_speed_mps, "m/s")
+    );
+    for t in &o.app.transitions {
+        println!("  {t}");
+    }
+    println!("log:                   {}", o.log.display());
+    if let Some(p) = &o.plot {
+        println!("plot:                  {}", p.display());
+    }
+    Ok(o.landed)
 }

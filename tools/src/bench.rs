@@ -430,3 +430,14 @@ pub fn print_table(b: &PlannerBench) {
         b.min_time_failures
     );
 }
+
+/// Runs `dynland bench planner` and prints a table or one JSON object.
+pub fn run_cli(problems: usize, seed: u64, json: bool) -> Result<(), String> {
+    let b = run(problems, seed)?;
+    if json {
+        println!("{}", serde_json::to_string(&b).map_err(|e| e.to_string())?);
+    } else {
+        print_table(&b);
+    }
+    Ok(())
+}

@@ -4,15 +4,18 @@
 //! Sharding: `--seeds A..B` runs seeds A to B - 1; `dynland campaign merge FILES...` summarises
 //! the JSON-line files of several shards as one campaign.
 
+pub mod pixels;
 pub mod report;
+pub mod result;
 pub mod runner;
 pub mod stats;
 
-use crate::params::{ControllerVariant, LandingStrategy, Params};
+use dynland::params::{ControllerVariant, LandingStrategy, Params};
 use clap::{Args, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
-use runner::{run_one, RunOptions, RunResult, TraceRow};
+use result::{RunResult, TraceRow, VisionTraceRow};
+use runner::{run_one, RunOptions};
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -189,7 +192,7 @@ pub fn load_options(
 /// Whether the app's camera calibration (`params.camera`) is the simulated camera: the first
 /// key that differs, with both values, otherwise.
 pub fn camera_matches(
-    app: &crate::params::CameraParams,
+    app: &dynland::params::CameraParams,
     sim: &dynland_sitl::camera::CameraConfig,
 ) -> Result<(), String> {
     let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * (1.0 + a.abs().max(b.abs()));
@@ -237,43 +240,12 @@ pub fn camera_matches(
 }
 
 fn error_result(seed: u64, opts: &RunOptions, message: String) -> RunResult {
-    RunResult {
+    RunResult::error(
         seed,
-        outcome: "error".into(),
-        reason: Some(message),
-        controller: opts.variant.to_string(),
-        planner: opts.params.planner.strategy.to_string(),
-        first_detection_s: None,
-        first_detection_range_m: None,
-        landing_time_s: None,
-        since_maneuver_start_s: None,
-        touchdown_error_m: None,
-        touchdown_rel_speed_mps: None,
-        touchdown_down_speed_mps: None,
-        touchdown_tilt_deg: None,
-        max_tracking_error_m: 0.0,
-        solver_failures: 0,
-        replans: 0,
-        detections: 0,
-        frames: 0,
-        frames_out_of_view: 0,
-        gps_fixes: 0,
-        sim_time_s: 0.0,
-        wall_s: 0.0,
-        setpoint_hash: String::new(),
-        setpoints: 0,
-        end_platform_velocity_error_mps: None,
-        end_est_rel_speed_mps: None,
-        end_true_rel_speed_mps: None,
-        end_true_offset_plat_m: None,
-        tag_visible_frames: 0,
-        visible_frame_outcomes: Default::default(),
-        outcome_offset_plat_m: None,
-        outcome_rel_v_plat_mps: None,
-        transitions: vec![],
-        trace: vec![],
-        vision_trace: vec![],
-    }
+        opts.variant.to_string(),
+        opts.params.planner.strategy.to_string(),
+        message,
+    )
 }
 
 /// Runs `seeds` in parallel (one vision pipeline per rayon job split, built on its worker
@@ -289,7 +261,7 @@ pub fn run_seeds(
         .par_iter()
         .with_max_len(1)
         .map_init(
-            || crate::vision::VisionPipeline::new(&opts.params),
+            || dynland::vision::VisionPipeline::new(&opts.params),
             |pipe, &seed| {
                 let r = match pipe {
                     Ok(p) => match run_one(opts, seed, p) {
@@ -397,11 +369,10 @@ fn run_campaign(args: &CampaignArgs) -> Result<(), CampaignError> {
                 text.push('\n');
             }
             let vpath = dir.join(format!("seed-{}-vision.csv", r.seed));
-            let mut vtext =
-                String::from("t_s,err_fwd_m,err_right_m,err_heading_rad,sigma_pos_m,tags\n");
+            let mut vtext = String::from(VisionTraceRow::CSV_HEADER);
+            vtext.push('\n');
             for v in &r.vision_trace {
-                let cells: Vec<String> = v.iter().map(|x| format!("{x:.5}")).collect();
-                vtext.push_str(&cells.join(","));
+                vtext.push_str(&v.csv());
                 vtext.push('\n');
             }
             if let Err(e) = std::fs::write(&path, text).and_then(|_| std::fs::write(&vpath, vtext))

@@ -10,11 +10,11 @@
 //! sequence ([`approach_shot`]: consecutive 30 fps frames of an approach from 3.5 m to 0.5 m
 //! with attitude jitter, sideways drift and motion blur) processed as in flight, crops on.
 
-use super::frame::Frame;
-use super::history::{PoseHistory, VehiclePose};
-use super::pipeline::{VisionOutcome, VisionPipeline};
-use super::VisionError;
-use crate::params::Params;
+use dynland::vision::Frame;
+use dynland::vision::{PoseHistory, VehiclePose};
+use dynland::vision::{VisionOutcome, VisionPipeline};
+use dynland::vision::VisionError;
+use dynland::params::Params;
 use dynland_sitl::camera::{
     BodyState, CameraConfig, CameraError, PlatformPose, Renderer, SceneGeometry, TagSpec,
 };
@@ -465,7 +465,7 @@ pub struct VisionBench {
     /// libapriltag threads.
     pub threads: u32,
     /// PnP method.
-    pub pnp_method: crate::params::PnpMethod,
+    pub pnp_method: dynland::params::PnpMethod,
 }
 
 /// Timings and outcomes of one set run `repeats` times through one pipeline.
@@ -759,7 +759,7 @@ pub fn detect_files(
     files: &[std::path::PathBuf],
 ) -> Result<serde_json::Value, BenchError> {
     let mut p = VisionPipeline::new(params)?;
-    let mut pnp = super::pnp::BundlePnp::new(&params.camera, &params.vision)?;
+    let mut pnp = dynland::vision::BundlePnp::new(&params.camera, &params.vision)?;
     let mut out = Vec::with_capacity(files.len());
     for path in files {
         let frame = read_image(path)?;

@@ -2,15 +2,15 @@
 // Test helpers outside #[test] functions panic on purpose too.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use dynland::campaign::runner::{run_one, RunResult};
-use dynland::campaign::{load_options, parse_seed_range, read_runs, run_seeds, stats};
+use dynland_tools::campaign::runner::{run_one, RunResult};
+use dynland_tools::campaign::{load_options, parse_seed_range, read_runs, run_seeds, stats};
 use dynland::params::ControllerVariant;
 use dynland::vision::VisionPipeline;
 use std::path::Path;
 
 /// Options for a short moving-platform flight (time limit cut so that the debug build stays
 /// quick; the first detection is at about 7 s).
-fn short_options(limit_s: f64) -> dynland::campaign::runner::RunOptions {
+fn short_options(limit_s: f64) -> dynland_tools::campaign::runner::RunOptions {
     let mut o = load_options(
         Path::new("params/default.toml"),
         "moving",
@@ -33,7 +33,7 @@ fn without_wall(mut r: RunResult) -> RunResult {
 #[test]
 fn bundled_scenarios_and_their_params_agree() {
     for name in ["static", "moving", "truck"] {
-        let file = dynland::demo::default_params_for(name);
+        let file = dynland_tools::demo::default_params_for(name);
         let o = load_options(&file, name, None).unwrap_or_else(|e| panic!("{name}: {e}"));
         let (sim, app) = (&o.scenario.wind.blower, &o.params.wind);
         assert_eq!(

@@ -1,4 +1,5 @@
-//! MAVLink 2 framing for the app's links, and the message filter (pure: bytes in, messages out).
+//! MAVLink 2 framing for the app's links, the messages the app sends, and the sender filter
+//! (pure: bytes in, messages out).
 
 use crate::estimation::{MeasurementSource, PlatformMeasurement};
 use crate::geo::{Geodetic, LocalFrame};
@@ -91,6 +92,33 @@ pub fn encode(
         sequence,
     };
     mavlink::write_v2_msg(buf, header, msg).map(|_| ())
+}
+
+/// Encodes the app's outgoing messages as MAVLink 2 frames with its own sequence numbers (one
+/// per link direction; both shells use it).
+#[derive(Debug, Clone)]
+pub struct MavEncoder {
+    own_sysid: u8,
+    seq: u8,
+    buf: Vec<u8>,
+}
+
+impl MavEncoder {
+    /// An encoder for system id `own_sysid` (component [`OWN_COMPONENT_ID`]).
+    pub fn new(own_sysid: u8) -> Self {
+        Self {
+            own_sysid,
+            seq: 0,
+            buf: Vec::with_capacity(300),
+        }
+    }
+
+    /// The next frame: `msg` with the next sequence number (valid until the next call).
+    pub fn encode(&mut self, msg: &MavMessage) -> Result<&[u8], mavlink::error::MessageWriteError> {
+        self.seq = self.seq.wrapping_add(1);
+        encode(&mut self.buf, self.own_sysid, self.seq, msg)?;
+        Ok(&self.buf)
+    }
 }
 
 /// Our HEARTBEAT: an onboard controller.

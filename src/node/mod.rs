@@ -1,0 +1,723 @@
+//! The companion node: everything the app does between its links, as one pure block.
+//!
+//! [`CompanionNode`] owns the autopilot's state as read from its messages, the mission phases
+//! (wait, OFFBOARD handshake, flight, End, hand-back), the flight core ([`Lander`]), the vehicle
+//! pose history for the camera, and the intake of platform measurements (the ground vehicle's
+//! GPS and the vision's bundle poses). It has no sockets and no clock: every input comes with the
+//! shell's own monotonic time (`local_s`), and every output is data — the MAVLink messages to
+//! send to the autopilot, in order, and the records for the flight log.
+//!
+//! Two shells drive the very same node:
+//! - `dynland fly` (`crate::app::fly`): real links, the wall clock, the vision worker thread;
+//!   the autopilot's time base is estimated from its message stamps ([`TimeBase::Estimated`]);
+//! - the in-process campaign runner (`dynland-tools`): the simulator stepped in lockstep,
+//!   in-memory queues; the shell's clock is the simulated autopilot's ([`TimeBase::Lockstep`]).
+//!
+//! Call pattern: [`CompanionNode::on_message`] for every message received,
+//! [`CompanionNode::on_vision`] for every bundle measurement, and [`CompanionNode::tick`] at the
+//! control rate (`control.rate_hz`); [`CompanionNode::stop`] on a signal or a time limit. Each
+//! call appends to a [`NodeOutput`] that the shell drains (send the messages, write the records).
+
+pub mod autopilot;
+pub mod clock;
+pub mod handshake;
+pub mod link;
+pub mod mission;
+pub mod telemetry;
+
+use crate::estimation::{
+    MeasurementSource, PlatformEstimate, PlatformMeasurement, UpdateOutcome,
+};
+use crate::fsm::{FlightState, TransitionReason};
+use crate::geo::{Geodetic, LocalFrame};
+use crate::lander::{Lander, LanderCommand, LanderError, LanderInput};
+use crate::log::records::{
+    EventRecord, FsmRecord, MeasurementRecord, PlanRecord, PlatformRecord, Record,
+    ReferenceRecord, SetpointRecord, VehicleRecord,
+};
+use crate::params::{ControllerVariant, Params};
+use crate::planning::Objective;
+use crate::vision::{PoseHistory, VehiclePose};
+use autopilot::{origin_requests, AutopilotEvent, AutopilotState};
+use clock::AutopilotClock;
+use link::{classify, Sender};
+use mavlink::dialects::common::MavMessage;
+use mavlink::MavHeader;
+use mission::{
+    command_message, level_attitude_at_yaw, settle_attitude, Mission, MissionEnd, MissionPhase,
+    MissionSetpoint,
+};
+use nalgebra::{UnitQuaternion, Vector3};
+use serde::Serialize;
+
+/// How the node maps the shell's clock to the autopilot's time base.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TimeBase {
+    /// The shell's clock is the autopilot's (a lockstep simulation: the world time is the
+    /// autopilot's boot time).
+    Lockstep,
+    /// Estimated from the autopilot's message stamps ([`AutopilotClock`]): a real link.
+    Estimated,
+}
+
+/// Why the shell asks the node to stop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum StopRequest {
+    /// SIGINT (Ctrl-C).
+    Interrupt,
+    /// SIGTERM.
+    Terminate,
+    /// The shell's time limit, in s.
+    TimeLimit(f64),
+}
+
+impl std::fmt::Display for StopRequest {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            StopRequest::Interrupt => write!(f, "SIGINT"),
+            StopRequest::Terminate => write!(f, "SIGTERM"),
+            StopRequest::TimeLimit(s) => write!(f, "time limit {s} s"),
+        }
+    }
+}
+
+/// An accepted replan of one tick, for traces.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReplanSummary {
+    /// The plan's target position, NED, m.
+    pub target_p_ned_m: Vector3<f64>,
+    /// Lead time of the target prediction, s.
+    pub lead_time_s: f64,
+    /// Horizon, steps.
+    pub steps: usize,
+    /// The plan's objective.
+    pub objective: Option<Objective>,
+}
+
+/// What one flight tick did (the flight core's view, for traces and tests).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickSummary {
+    /// FSM state after the tick.
+    pub state: FlightState,
+    /// The reference tracked this tick, NED, m.
+    pub reference_p_ned_m: Option<Vector3<f64>>,
+    /// The platform estimate after this tick's fusion.
+    pub platform: Option<PlatformEstimate>,
+    /// Vision measurements fused this tick.
+    pub vision_fused: usize,
+    /// The replan of this tick, when one was accepted.
+    pub replan: Option<ReplanSummary>,
+}
+
+/// What the node asks of its shell (appended by every call; the shell drains it).
+#[derive(Debug, Default)]
+pub struct NodeOutput {
+    /// MAVLink messages for the autopilot, in order.
+    pub messages: Vec<MavMessage>,
+    /// Flight-log records with their autopilot time, s.
+    pub records: Vec<(f64, Record)>,
+    /// New vehicle poses (for a vision worker that keeps its own history).
+    pub poses: Vec<VehiclePose>,
+    /// The flight tick of the last [`CompanionNode::tick`], when it flew.
+    pub tick: Option<TickSummary>,
+}
+
+impl NodeOutput {
+    /// Empties every buffer (keeps their capacity).
+    pub fn clear(&mut self) {
+        self.messages.clear();
+        self.records.clear();
+        self.poses.clear();
+        self.tick = None;
+    }
+}
+
+/// The node's counters and the app's own view of the flight (its report).
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct NodeStatus {
+    /// Autopilot time the handshake completed (mission start), s.
+    pub mission_start_s: Option<f64>,
+    /// Exposure time of the first accepted tag detection, s.
+    pub first_detection_s: Option<f64>,
+    /// Autopilot time of the End transition, s.
+    pub end_s: Option<f64>,
+    /// The app's estimate of the distance to the touchdown point at End, m.
+    pub est_touchdown_error_m: Option<f64>,
+    /// The app's estimate of the relative speed at End, m/s.
+    pub est_rel_speed_mps: Option<f64>,
+    /// FSM transitions as text (`t s: from -> to: reason`).
+    pub transitions: Vec<String>,
+    /// Messages from system ids that are neither the autopilot nor the ground vehicle.
+    pub foreign_messages: u64,
+    /// Ground-vehicle GPS fixes taken in.
+    pub gps_fixes: u64,
+    /// Vision measurements taken in.
+    pub vision_measurements: u64,
+    /// Replans accepted.
+    pub replans_accepted: u64,
+    /// Replans that failed.
+    pub replans_failed: u64,
+    /// Attitude setpoints sent.
+    pub setpoints: u64,
+    /// Largest distance between the vehicle (telemetry) and the reference in Landing, m.
+    pub max_tracking_error_m: f64,
+    /// How the mission ended, once it has.
+    #[serde(skip)]
+    pub end: Option<MissionEnd>,
+    /// The platform estimate of the last flight tick.
+    #[serde(skip)]
+    pub last_platform: Option<PlatformEstimate>,
+}
+
+/// The companion node (module docs).
+pub struct CompanionNode {
+    params: Params,
+    time_base: TimeBase,
+    clock: AutopilotClock,
+    ap: AutopilotState,
+    mission: Mission,
+    lander: Lander,
+    poses: PoseHistory,
+    pending: Vec<PlatformMeasurement>,
+    /// The last attitude commanded in flight (the settle attitude after End leans from it).
+    last_attitude_cmd: Option<UnitQuaternion<f64>>,
+    next_heartbeat_s: Option<f64>,
+    /// Build log records (off in campaigns: nothing reads them).
+    records: bool,
+    status: NodeStatus,
+}
+
+/// Autopilot time as MAVLink's wrapping `time_boot_ms`.
+fn wrap_time_ms(t_s: f64) -> u32 {
+    (t_s.max(0.0) * 1000.0) as u64 as u32
+}
+
+/// The local frame configured in the params (`app.origin_lat_lon_alt`), if any.
+pub fn configured_frame(params: &Params) -> Option<LocalFrame> {
+    let o = &params.app.origin_lat_lon_alt;
+    (o.len() == 3).then(|| {
+        LocalFrame::new(Geodetic {
+            lat_deg: o[0],
+            lon_deg: o[1],
+            alt_m: o[2],
+        })
+    })
+}
+
+impl CompanionNode {
+    /// A node for validated `params`, flying `variant`; `records`: build flight-log records.
+    pub fn new(
+        params: &Params,
+        variant: ControllerVariant,
+        time_base: TimeBase,
+        records: bool,
+    ) -> Result<Self, LanderError> {
+        Ok(Self {
+            lander: Lander::with_variant(params, variant)?,
+            mission: Mission::new(params),
+            time_base,
+            clock: AutopilotClock::new(),
+            ap: AutopilotState::new(configured_frame(params)),
+            poses: PoseHistory::new(params.vision.pose_history_len, params.vision.max_pose_gap_s),
+            pending: Vec::with_capacity(64),
+            last_attitude_cmd: None,
+            next_heartbeat_s: None,
+            records,
+            status: NodeStatus::default(),
+            params: params.clone(),
+        })
+    }
+
+    /// Back to the state of [`CompanionNode::new`].
+    pub fn reset(&mut self) {
+        self.lander.reset();
+        self.mission = Mission::new(&self.params);
+        self.clock = AutopilotClock::new();
+        self.ap = AutopilotState::new(configured_frame(&self.params));
+        self.poses.clear();
+        self.pending.clear();
+        self.last_attitude_cmd = None;
+        self.next_heartbeat_s = None;
+        self.status = NodeStatus::default();
+    }
+
+    /// Autopilot time at shell time `local_s` (None before the first stamped message on an
+    /// estimated time base).
+    pub fn autopilot_time_s(&self, local_s: f64) -> Option<f64> {
+        match self.time_base {
+            TimeBase::Lockstep => Some(local_s),
+            TimeBase::Estimated => self.clock.to_autopilot(local_s),
+        }
+    }
+
+    /// Shell time of autopilot time `t_autopilot_s` (None before sync).
+    pub fn local_time_s(&self, t_autopilot_s: f64) -> Option<f64> {
+        match self.time_base {
+            TimeBase::Lockstep => Some(t_autopilot_s),
+            TimeBase::Estimated => self.clock.to_local(t_autopilot_s),
+        }
+    }
+
+    /// Where the mission is.
+    pub fn phase(&self) -> MissionPhase {
+        self.mission.phase()
+    }
+
+    /// Whether the mission is over (the shell may exit).
+    pub fn is_done(&self) -> bool {
+        self.mission.phase() == MissionPhase::Done
+    }
+
+    /// The autopilot as the node knows it.
+    pub fn autopilot(&self) -> &AutopilotState {
+        &self.ap
+    }
+
+    /// The flight core.
+    pub fn lander(&self) -> &Lander {
+        &self.lander
+    }
+
+    /// The vehicle pose history (autopilot time), for a camera pipeline in the shell's thread.
+    pub fn poses(&self) -> &PoseHistory {
+        &self.poses
+    }
+
+    /// The platform estimate propagated to autopilot time `t_s` (the view gate's prior).
+    pub fn platform_estimate_at(&self, t_s: f64) -> Option<PlatformEstimate> {
+        self.lander.ekf().estimate_at(t_s)
+    }
+
+    /// Counters and the app's view of the flight.
+    pub fn status(&self) -> &NodeStatus {
+        &self.status
+    }
+
+    fn event(&mut self, t_s: f64, kind: &str, message: String, out: &mut NodeOutput) {
+        // Events are always recorded: the shell prints them, whether or not it logs.
+        out.records.push((
+            t_s,
+            Record::Event(EventRecord {
+                kind: kind.to_string(),
+                message,
+            }),
+        ));
+    }
+
+    fn ap_now(&self, local_s: f64) -> f64 {
+        self.autopilot_time_s(local_s).unwrap_or(0.0)
+    }
+
+    /// One message received at shell time `local_s`.
+    pub fn on_message(
+        &mut self,
+        local_s: f64,
+        header: &MavHeader,
+        msg: &MavMessage,
+        out: &mut NodeOutput,
+    ) {
+        let a = &self.params.app;
+        match classify(header, a.autopilot_sysid, a.ground_vehicle_sysid) {
+            Sender::Foreign => self.status.foreign_messages += 1,
+            Sender::Autopilot => self.on_autopilot(local_s, msg, out),
+            Sender::GroundVehicle => self.on_ground_vehicle(local_s, msg),
+        }
+    }
+
+    fn on_autopilot(&mut self, local_s: f64, msg: &MavMessage, out: &mut NodeOutput) {
+        let Some(ev) = self.ap.on_message(local_s, msg) else {
+            return;
+        };
+        match ev {
+            AutopilotEvent::LocalPosition { t_s, pose } | AutopilotEvent::Attitude { t_s, pose } => {
+                if self.time_base == TimeBase::Estimated {
+                    self.clock.observe(local_s, t_s);
+                }
+                if let Some(pose) = pose {
+                    self.poses.push(pose);
+                    out.poses.push(pose);
+                }
+                if self.records && matches!(ev, AutopilotEvent::LocalPosition { .. }) {
+                    let v = self.ap.vehicle;
+                    let q = v.q_ned_frd;
+                    out.records.push((
+                        t_s,
+                        Record::Vehicle(VehicleRecord {
+                            p_ned_m: v.p_ned_m.into(),
+                            v_ned_mps: v.v_ned_mps.into(),
+                            q_ned_frd_wxyz: [q.w, q.i, q.j, q.k],
+                        }),
+                    ));
+                }
+            }
+            AutopilotEvent::Ack {
+                command, result, ..
+            } => {
+                let now = self.ap_now(local_s);
+                if self.records {
+                    self.event(now, "command_ack", format!("{command:?}: {result:?}"), out);
+                }
+            }
+            AutopilotEvent::Origin { from, origin } => {
+                let now = self.ap_now(local_s);
+                self.event(
+                    now,
+                    "origin",
+                    format!(
+                        "local origin from {from}: {:.7}, {:.7}, {:.2} m",
+                        origin.lat_deg, origin.lon_deg, origin.alt_m
+                    ),
+                    out,
+                );
+            }
+            AutopilotEvent::Heartbeat => {}
+        }
+        let now = self.ap_now(local_s);
+        if let Some(end) = self.mission.on_autopilot_event(now, &ev, &self.ap) {
+            self.status.end = Some(end);
+        }
+    }
+
+    fn on_ground_vehicle(&mut self, local_s: f64, msg: &MavMessage) {
+        let MavMessage::GLOBAL_POSITION_INT(g) = msg else {
+            return;
+        };
+        let (Some(frame), Some(t_arrival)) = (self.ap.frame, self.autopilot_time_s(local_s)) else {
+            return;
+        };
+        self.status.gps_fixes += 1;
+        self.pending
+            .push(link::gps_measurement(g, &frame, t_arrival, &self.params));
+    }
+
+    /// A bundle measurement from the camera pipeline (autopilot time inside).
+    pub fn on_vision(&mut self, measurement: PlatformMeasurement) {
+        self.status.vision_measurements += 1;
+        self.pending.push(measurement);
+    }
+
+    /// The shell asks the node to stop (signal or time limit) at shell time `local_s`: in flight
+    /// the vehicle is handed back to the autopilot; before it, the mission just stops.
+    pub fn stop(&mut self, local_s: f64, why: StopRequest, out: &mut NodeOutput) {
+        let now = self.ap_now(local_s);
+        if !matches!(why, StopRequest::TimeLimit(_)) {
+            self.event(now, "signal", why.to_string(), out);
+        }
+        match (self.mission.phase(), why) {
+            (MissionPhase::Flying | MissionPhase::Ending { .. }, _) => {
+                self.hand_back(local_s, why.to_string(), out)
+            }
+            (MissionPhase::HandingBack { .. }, StopRequest::TimeLimit(_)) => {}
+            _ => self.mission.stop(),
+        }
+    }
+
+    fn hand_back(&mut self, local_s: f64, reason: String, out: &mut NodeOutput) {
+        if let Some((kind, text)) = self.mission.hand_back(local_s, reason) {
+            let now = self.ap_now(local_s);
+            self.event(now, kind, text, out);
+        }
+    }
+
+    fn attitude_setpoint(&mut self, now: f64, q: &UnitQuaternion<f64>, thrust_norm: f64) -> MavMessage {
+        self.status.setpoints += 1;
+        link::attitude_target(
+            wrap_time_ms(now),
+            self.params.app.autopilot_sysid,
+            [q.w as f32, q.i as f32, q.j as f32, q.k as f32],
+            thrust_norm as f32,
+        )
+    }
+
+    fn idle_setpoint(&mut self, now: f64) -> MavMessage {
+        let q = level_attitude_at_yaw(&self.ap.vehicle.q_ned_frd);
+        self.attitude_setpoint(now, &q, 0.0)
+    }
+
+    /// After End: the settle attitude (see [`settle_attitude`]) on the given thrust.
+    fn settle_setpoint(&mut self, now: f64, thrust_norm: f64) -> MavMessage {
+        let q = settle_attitude(
+            &self.ap.vehicle.q_ned_frd,
+            self.last_attitude_cmd.as_ref(),
+            self.params.app.end_settle_max_tilt_rad,
+        );
+        self.attitude_setpoint(now, &q, thrust_norm)
+    }
+
+    /// One control tick at shell time `local_s`: requests, the mission's setpoint and command,
+    /// the flight core when flying, our 1 Hz HEARTBEAT.
+    pub fn tick(&mut self, local_s: f64, out: &mut NodeOutput) {
+        out.tick = None;
+        let Some(now) = self.autopilot_time_s(local_s) else {
+            self.heartbeat(local_s, out);
+            return;
+        };
+        let ap_sysid = self.params.app.autopilot_sysid;
+        let ready = self.ap.last_heartbeat_s.is_some();
+        if self.ap.origin_request_due(local_s, ready) {
+            out.messages.extend(origin_requests(ap_sysid));
+        }
+        if self.mission.phase() == MissionPhase::Handshake {
+            // The platform estimate follows the ground vehicle's GPS before the flight.
+            self.lander.observe_gps(now, &mut self.pending);
+            self.record_outcomes(now, out);
+        }
+        let step = self.mission.update(local_s, now, &self.ap, true);
+        for (kind, text) in step.events {
+            self.event(now, kind, text, out);
+        }
+        match step.setpoint {
+            MissionSetpoint::None => {}
+            MissionSetpoint::Idle => {
+                let sp = self.idle_setpoint(now);
+                out.messages.push(sp);
+            }
+            MissionSetpoint::Level { thrust_norm } => {
+                let sp = self.settle_setpoint(now, thrust_norm);
+                out.messages.push(sp);
+            }
+            MissionSetpoint::Fly => self.fly_tick(local_s, now, out),
+        }
+        if let Some(cmd) = step.command {
+            out.messages.push(command_message(ap_sysid, cmd));
+        }
+        if step.flight_started {
+            self.status.mission_start_s = Some(now);
+            // Keep only recent measurements for the first fusion.
+            self.pending.retain(|m| now - m.t_s < 1.0);
+        }
+        if let Some(end) = step.end {
+            self.status.end = Some(end);
+        }
+        self.heartbeat(local_s, out);
+    }
+
+    /// Our HEARTBEAT once a second (shell time), from the first tick on.
+    fn heartbeat(&mut self, local_s: f64, out: &mut NodeOutput) {
+        let due = self.next_heartbeat_s.is_none_or(|t| local_s + 1e-9 >= t);
+        if due {
+            self.next_heartbeat_s = Some(self.next_heartbeat_s.map_or(local_s, |t| t) + 1.0);
+            out.messages.push(link::heartbeat());
+        }
+    }
+
+    /// Records the core's measurement outcomes of the last fusion.
+    fn record_outcomes(&mut self, now: f64, out: &mut NodeOutput) {
+        if !self.records {
+            return;
+        }
+        for (m, o) in self.lander.last_outcomes() {
+            let (outcome, nis) = match *o {
+                UpdateOutcome::Accepted { nis } => ("accepted", Some(nis)),
+                UpdateOutcome::Rejected { nis, .. } => ("rejected", Some(nis)),
+                UpdateOutcome::Reinitialized { nis } => ("reinitialized", Some(nis)),
+                UpdateOutcome::Initialized => ("initialized", None),
+                UpdateOutcome::TooOld => ("too_old", None),
+                UpdateOutcome::Ignored => ("ignored", None),
+            };
+            out.records.push((
+                now,
+                Record::Measurement(MeasurementRecord {
+                    source: match m.source {
+                        MeasurementSource::Gps => "gps".into(),
+                        MeasurementSource::Vision => "vision".into(),
+                    },
+                    t_valid_s: m.t_s,
+                    p_ne_m: m.p_ne_m.into(),
+                    heading_rad: m.heading_rad,
+                    outcome: outcome.into(),
+                    nis,
+                }),
+            ));
+        }
+    }
+
+    fn fly_tick(&mut self, local_s: f64, now: f64, out: &mut NodeOutput) {
+        let vehicle = self.ap.vehicle.state();
+        let measurements = std::mem::take(&mut self.pending);
+        let o = self.lander.update(
+            now,
+            &LanderInput {
+                vehicle,
+                measurements: &measurements,
+                autopilot_landed: self.ap.landed_on_ground,
+            },
+        );
+        self.pending = measurements;
+        self.pending.clear();
+        self.record_outcomes(now, out);
+        let vision_fused = self
+            .lander
+            .last_outcomes()
+            .iter()
+            .filter(|(m, u)| {
+                m.source == MeasurementSource::Vision
+                    && matches!(
+                        u,
+                        UpdateOutcome::Accepted { .. }
+                            | UpdateOutcome::Initialized
+                            | UpdateOutcome::Reinitialized { .. }
+                    )
+            })
+            .count();
+        let st = self.lander.planner_status();
+        let replan = o.replan.filter(|r| r.accepted).map(|r| ReplanSummary {
+            target_p_ned_m: r.target.p_ned_m,
+            lead_time_s: st.lead_time_s,
+            steps: st.steps,
+            objective: st.objective,
+        });
+        out.tick = Some(TickSummary {
+            state: o.state,
+            reference_p_ned_m: o.reference.map(|r| r.p_ned_m),
+            platform: o.platform,
+            vision_fused,
+            replan,
+        });
+        if o.platform.is_some() {
+            self.status.last_platform = o.platform;
+        }
+        self.status.first_detection_s = self.lander.first_detection_s();
+        if let Some(tr) = o.transition {
+            let text = format!("{:.3} s: {} -> {}: {}", tr.t_s, tr.from, tr.to, tr.reason);
+            self.status.transitions.push(text);
+            out.records.push((
+                now,
+                Record::Fsm(FsmRecord {
+                    from: tr.from.to_string(),
+                    to: tr.to.to_string(),
+                    reason: tr.reason.to_string(),
+                }),
+            ));
+            if tr.to == FlightState::End {
+                self.status.end_s = Some(now);
+                match tr.reason {
+                    TransitionReason::Touchdown {
+                        distance_m,
+                        rel_speed_mps,
+                    } => {
+                        self.status.est_touchdown_error_m = Some(distance_m);
+                        self.status.est_rel_speed_mps = Some(rel_speed_mps);
+                    }
+                    TransitionReason::AutopilotLanded { distance_m } => {
+                        self.status.est_touchdown_error_m = Some(distance_m);
+                    }
+                    _ => {}
+                }
+            }
+        }
+        if let Some(r) = o.replan {
+            if r.accepted {
+                self.status.replans_accepted += 1;
+            } else {
+                self.status.replans_failed += 1;
+            }
+            if self.records {
+                let st = self.lander.planner_status();
+                let path: Vec<[f64; 3]> = self
+                    .lander
+                    .planner()
+                    .trajectory()
+                    .map(|t| t.knots().iter().map(|k| k.p_ned_m.into()).collect())
+                    .unwrap_or_default();
+                out.records.push((
+                    now,
+                    Record::Plan(PlanRecord {
+                        mode: format!("{:?}", r.mode),
+                        accepted: r.accepted,
+                        objective: format!("{:?}", st.objective),
+                        steps: st.steps,
+                        dt_s: self.params.planner.dt_s,
+                        qp_solves: st.qp_solves,
+                        iterations: st.iterations,
+                        // The node has no clock: the shell fills in its tick's duration.
+                        solve_time_us: f64::NAN,
+                        failure: st.last_failure.as_ref().map(|f| f.to_string()),
+                        target_p_ned_m: r.target.p_ned_m.into(),
+                        target_v_ned_mps: r.target.v_ned_mps.into(),
+                        path_ned_m: path,
+                    }),
+                ));
+            }
+        }
+        if let (Some(r), true) = (o.reference, self.ap.vehicle.has_position()) {
+            if o.state == FlightState::Landing {
+                let e = (r.p_ned_m - self.ap.vehicle.p_ned_m).norm();
+                if e.is_finite() && e > self.status.max_tracking_error_m {
+                    self.status.max_tracking_error_m = e;
+                }
+            }
+        }
+        if self.records {
+            if let Some(e) = o.platform {
+                let cov = e.cov;
+                out.records.push((
+                    now,
+                    Record::Platform(PlatformRecord {
+                        p_ne_m: e.state.p_ne_m.into(),
+                        speed_mps: e.state.speed_mps,
+                        heading_rad: e.state.heading_rad,
+                        yaw_rate_radps: e.state.yaw_rate_radps,
+                        cov_p_m2: [cov[(0, 0)], cov[(0, 1)], cov[(1, 1)]],
+                        var_heading_rad2: cov[(3, 3)],
+                        v_ne_mps: e.state.v_ne_mps().into(),
+                    }),
+                ));
+            }
+            if let Some(r) = o.reference {
+                out.records.push((
+                    now,
+                    Record::Reference(ReferenceRecord {
+                        p_ned_m: r.p_ned_m.into(),
+                        v_ned_mps: r.v_ned_mps.into(),
+                        a_ned_mps2: r.a_ned_mps2.into(),
+                    }),
+                ));
+            }
+        }
+        match o.command {
+            LanderCommand::Idle => {
+                let sp = self.idle_setpoint(now);
+                out.messages.push(sp);
+            }
+            LanderCommand::Setpoint(sp) => {
+                let q = sp.q_ned_frd;
+                self.last_attitude_cmd = Some(q);
+                let msg = self.attitude_setpoint(now, &q, sp.thrust_norm);
+                out.messages.push(msg);
+                if let (true, Some(ctl)) = (self.records, o.control) {
+                    out.records.push((
+                        now,
+                        Record::Setpoint(SetpointRecord {
+                            state: o.state.to_string(),
+                            q_ned_frd_wxyz: [q.w, q.i, q.j, q.k],
+                            thrust_norm: sp.thrust_norm,
+                            a_cmd_ned_mps2: ctl.a_cmd_ned_mps2.into(),
+                            s_ned_mps: ctl.s_ned_mps.into(),
+                            k_ned_mps2: ctl.k_ned_mps2.into(),
+                            f_hat_ned_mps2: ctl.f_hat_ned_mps2.into(),
+                            wind_ned_mps: ctl.wind.v_w_ned_mps.into(),
+                            wind_sigma_mps: ctl.wind.sigma_mps,
+                        }),
+                    ));
+                }
+            }
+            LanderCommand::MotorsOff => {
+                self.event(now, "end", "touchdown: cutting the motors".into(), out);
+                self.mission.end_flight(local_s);
+                let thrust =
+                    self.params.app.end_settle_thrust_ratio * self.params.vehicle.hover_thrust_norm;
+                let sp = self.settle_setpoint(now, thrust);
+                out.messages.push(sp);
+            }
+            LanderCommand::HandBack => {
+                let reason = o
+                    .transition
+                    .map(|t| t.reason.to_string())
+                    .or_else(|| self.status.transitions.last().cloned())
+                    .unwrap_or_else(|| "failsafe".into());
+                self.hand_back(local_s, reason, out);
+            }
+        }
+    }
+}
