@@ -1,5 +1,9 @@
 //! Typed parameters of the flight core, loaded from one TOML file (`params/default.toml`).
 //!
+//! A params file may instead name a base (`base = "default.toml"`, relative to its own
+//! directory) and give only the keys that differ: see [`Params::from_toml_str`]. Errors name the
+//! file that supplied the offending key.
+//!
 //! Every key carries its unit in its name. Angles are in degrees in the file only: fields whose
 //! Rust name ends in `_rad` (or `_radps`, `_radps2`) are read from the `_deg` (`_dps`, `_dps2`)
 //! key and converted once, here, at load. [`Params::validate`] checks every range and the
@@ -7,8 +11,9 @@
 //! and the allowed range.
 
 use serde::{Deserialize, Deserializer};
+use std::collections::BTreeMap;
 use std::fmt;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Standard gravity, m/s².
 pub const GRAVITY_MPS2: f64 = 9.80665;
@@ -43,6 +48,14 @@ pub enum ParamsError {
         /// Path of the file.
         file: String,
         /// Parser message, naming the key and the line.
+        message: String,
+    },
+    /// A `base` chain is unusable: not a string, unreadable, a cycle or too deep.
+    #[error("{file}: {message}")]
+    Base {
+        /// Path of the file whose `base` is at fault.
+        file: String,
+        /// What is wrong, naming the base file (and the chain for a cycle).
         message: String,
     },
     /// A value is out of its range or inconsistent with another.
@@ -596,7 +609,8 @@ impl Params {
         Self::from_toml_str(Self::default_file_text(), "params/default.toml")
     }
 
-    /// Reads, parses and validates a params file.
+    /// Reads, parses and validates a params file, with its chain of `base` files (see
+    /// [`Params::from_toml_str`]).
     pub fn load(path: &Path) -> Result<Self, ParamsError> {
         let file = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| ParamsError::Io {
@@ -607,13 +621,28 @@ impl Params {
     }
 
     /// Parses and validates params from TOML text; `file` names the source in errors.
+    ///
+    /// A full file (every key, no `base`) is deserialised as it is. A file with a top-level
+    /// `base = "FILE"` is layered: the base (a path relative to the directory of `file`, the
+    /// current directory when `file` has none) is loaded the same way, recursively (at most
+    /// [`MAX_BASE_DEPTH`] bases, no cycle), and this file's keys are merged over it: tables
+    /// key by key, any other value (arrays included) replaces the base's. A key that is not in
+    /// the base is an error naming this file. Every key is still required after the merge, and
+    /// an error (wrong type, bad value) names the file that supplied the offending key.
     pub fn from_toml_str(text: &str, file: &str) -> Result<Self, ParamsError> {
-        let p: Params = toml::from_str(text).map_err(|e| ParamsError::Parse {
-            file: file.to_string(),
-            message: e.to_string().trim_end().to_string(),
-        })?;
+        let mut stack = vec![(file_identity(Path::new(file)), file.to_string())];
+        let layered = Layered::resolve(text, file, &mut stack)?;
+        let p: Params = if layered.chain.len() == 1 {
+            // A full file: the parser's message points at its own line.
+            toml::from_str(text).map_err(|e| ParamsError::Parse {
+                file: file.to_string(),
+                message: e.to_string().trim_end().to_string(),
+            })?
+        } else {
+            layered.deserialize()?
+        };
         p.validate().map_err(|source| ParamsError::Invalid {
-            file: file.to_string(),
+            file: layered.file_of(&source.key).to_string(),
             source,
         })?;
         Ok(p)
@@ -990,8 +1019,14 @@ impl Params {
                 "udpin:IP:PORT or udpout:IP:PORT",
             ));
         }
-        if a.autopilot_sysid == 0 || a.ground_vehicle_sysid == 0 || a.own_sysid == 0 {
-            return Err(invalid("app.*_sysid", 0, "[1, 255]"));
+        for (key, id) in [
+            ("app.autopilot_sysid", a.autopilot_sysid),
+            ("app.ground_vehicle_sysid", a.ground_vehicle_sysid),
+            ("app.own_sysid", a.own_sysid),
+        ] {
+            if id == 0 {
+                return Err(invalid(key, id, "[1, 255]"));
+            }
         }
         if a.ground_vehicle_sysid == a.autopilot_sysid {
             return Err(invalid(
@@ -1237,6 +1272,224 @@ impl Params {
     }
 }
 
+/// Most `base` files a params file may chain through (itself not counted).
+pub const MAX_BASE_DEPTH: usize = 8;
+
+/// The top-level key that names a params file's base.
+const BASE_KEY: &str = "base";
+
+/// Identity of a params file for cycle detection: its canonical path when it exists.
+fn file_identity(path: &Path) -> PathBuf {
+    std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf())
+}
+
+fn dotted(prefix: &str, key: &str) -> String {
+    if prefix.is_empty() {
+        key.to_string()
+    } else {
+        format!("{prefix}.{key}")
+    }
+}
+
+/// A params file merged over its chain of bases, with the file that supplied every value.
+#[derive(Debug)]
+struct Layered {
+    /// The merged tables, `base` removed.
+    table: toml::Table,
+    /// Dotted leaf key (arrays are leaves) -> the file that supplied its value.
+    origin: BTreeMap<String, String>,
+    /// The files of the chain, the top-most (the one loaded) first.
+    chain: Vec<String>,
+}
+
+impl Layered {
+    /// Parses `text` (from `file`) and, when it names a base, loads the base and merges `text`
+    /// over it. `stack` holds the files that include this one (identity, name), `file` last.
+    fn resolve(
+        text: &str,
+        file: &str,
+        stack: &mut Vec<(PathBuf, String)>,
+    ) -> Result<Self, ParamsError> {
+        let mut table: toml::Table =
+            text.parse()
+                .map_err(|e: toml::de::Error| ParamsError::Parse {
+                    file: file.to_string(),
+                    message: e.to_string().trim_end().to_string(),
+                })?;
+        let Some(base) = table.remove(BASE_KEY) else {
+            let mut origin = BTreeMap::new();
+            record(&toml::Value::Table(table.clone()), "", file, &mut origin);
+            return Ok(Self {
+                table,
+                origin,
+                chain: vec![file.to_string()],
+            });
+        };
+        let base_err = |message: String| ParamsError::Base {
+            file: file.to_string(),
+            message,
+        };
+        let toml::Value::String(base) = base else {
+            return Err(base_err(format!(
+                "`{BASE_KEY}` = {base} must be a string: the base file's path, relative to this \
+                 file's directory"
+            )));
+        };
+        let dir = Path::new(file).parent().unwrap_or(Path::new(""));
+        let base_path = dir.join(&base);
+        let base_file = base_path.display().to_string();
+        let id = file_identity(&base_path);
+        let names = |stack: &[(PathBuf, String)]| {
+            stack
+                .iter()
+                .map(|(_, name)| name.as_str())
+                .chain([base_file.as_str()])
+                .collect::<Vec<_>>()
+                .join(" -> ")
+        };
+        if let Some(i) = stack.iter().position(|(p, _)| *p == id) {
+            return Err(base_err(format!("base cycle: {}", names(&stack[i..]))));
+        }
+        if stack.len() > MAX_BASE_DEPTH {
+            return Err(base_err(format!(
+                "more than {MAX_BASE_DEPTH} bases: {}",
+                names(stack)
+            )));
+        }
+        let base_text = std::fs::read_to_string(&base_path)
+            .map_err(|e| base_err(format!("cannot read base file {base_file}: {e}")))?;
+        stack.push((id, base_file.clone()));
+        let mut layered = Self::resolve(&base_text, &base_file, stack);
+        stack.pop();
+        if let Ok(l) = &mut layered {
+            merge(&mut l.table, table, "", file, &base_file, &mut l.origin)?;
+            l.chain.insert(0, file.to_string());
+        }
+        layered
+    }
+
+    /// The file that supplied `key` (a dotted key, possibly indexed as `wind.mean_mps[2]`),
+    /// else the top-most file.
+    fn file_of(&self, key: &str) -> &str {
+        let key = key.split('[').next().unwrap_or(key);
+        self.origin
+            .get(key)
+            .map_or(self.chain[0].as_str(), String::as_str)
+    }
+
+    /// Deserialises the merged tables; an error names the key and the file that supplied it.
+    fn deserialize(&self) -> Result<Params, ParamsError> {
+        let top = self.chain[0].as_str();
+        // Through TOML text: its parser's errors carry the span of the offending key or value.
+        let text = toml::to_string(&self.table).map_err(|e| ParamsError::Parse {
+            file: top.to_string(),
+            message: e.to_string(),
+        })?;
+        let e = match toml::from_str::<Params>(&text) {
+            Ok(p) => return Ok(p),
+            Err(e) => e,
+        };
+        let message = e.message().trim_end().to_string();
+        let at = e.span().map(|s| key_at(&text, s.start));
+        if let Some(field) = message
+            .strip_prefix("missing field `")
+            .and_then(|rest| rest.split('`').next())
+        {
+            let section = at.unwrap_or_default();
+            return Err(ParamsError::Parse {
+                file: top.to_string(),
+                message: format!(
+                    "missing key `{}`: the merged result of {} lacks it",
+                    dotted(&section, field),
+                    self.chain.join(" over ")
+                ),
+            });
+        }
+        match at {
+            Some(key) if !key.is_empty() => Err(ParamsError::Parse {
+                file: self.file_of(&key).to_string(),
+                message: format!("key `{key}`: {message}"),
+            }),
+            _ => Err(ParamsError::Parse {
+                file: top.to_string(),
+                message,
+            }),
+        }
+    }
+}
+
+/// Records `file` as the origin of every leaf under `key`.
+fn record(value: &toml::Value, key: &str, file: &str, origin: &mut BTreeMap<String, String>) {
+    match value {
+        toml::Value::Table(t) if !t.is_empty() => {
+            for (k, v) in t {
+                record(v, &dotted(key, k), file, origin);
+            }
+        }
+        _ => {
+            origin.insert(key.to_string(), file.to_string());
+        }
+    }
+}
+
+/// Merges `over` (from `file`) into `base` (from `base_file` and its bases): tables key by key,
+/// anything else replaces. A key of `over` that `base` lacks is an error.
+fn merge(
+    base: &mut toml::Table,
+    over: toml::Table,
+    prefix: &str,
+    file: &str,
+    base_file: &str,
+    origin: &mut BTreeMap<String, String>,
+) -> Result<(), ParamsError> {
+    for (k, v) in over {
+        let key = dotted(prefix, &k);
+        match (base.get_mut(&k), v) {
+            (None, _) => {
+                return Err(ParamsError::Parse {
+                    file: file.to_string(),
+                    message: format!("unknown key `{key}`: not in base {base_file}"),
+                })
+            }
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => {
+                merge(b, o, &key, file, base_file, origin)?;
+            }
+            (Some(slot), v) => {
+                let nested = format!("{key}.");
+                origin.retain(|k, _| *k != key && !k.starts_with(&nested));
+                record(&v, &key, file, origin);
+                *slot = v;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The dotted key whose line holds byte `offset` of `text` (TOML as `toml::to_string` writes
+/// it: `[section]` headers, one `key = value` per line); the section alone on a header line.
+fn key_at(text: &str, offset: usize) -> String {
+    let mut section = String::new();
+    let mut start = 0;
+    for line in text.split_inclusive('\n') {
+        let t = line.trim();
+        let key = if t.starts_with('[') && !t.starts_with("[[") {
+            section = t.trim_matches(['[', ']', ' ']).to_string();
+            None
+        } else {
+            t.split_once('=')
+                .map(|(k, _)| k.trim().trim_matches(['"', '\'']).to_string())
+        };
+        if offset < start + line.len() {
+            return match key {
+                Some(k) => dotted(&section, &k),
+                None => section,
+            };
+        }
+        start += line.len();
+    }
+    section
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1401,5 +1654,279 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(msg.contains("control.eta_xy_mps2"), "{msg}");
+    }
+
+    // ---- layering (`base = "FILE"`) ----
+
+    /// A fresh directory for one test's params files, holding a copy of default.toml.
+    fn layer_dir(test: &str) -> std::path::PathBuf {
+        let dir =
+            std::env::temp_dir().join(format!("dynland-params-{}-{test}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("default.toml"), Params::default_file_text()).unwrap();
+        dir
+    }
+
+    fn write(dir: &Path, name: &str, text: &str) -> std::path::PathBuf {
+        let path = dir.join(name);
+        std::fs::write(&path, text).unwrap();
+        path
+    }
+
+    fn repo_file(rel: &str) -> std::path::PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
+    }
+
+    #[test]
+    fn given_override_with_bad_value_when_loaded_then_error_names_override_file() {
+        let dir = layer_dir("bad-override");
+        let over = write(
+            &dir,
+            "over.toml",
+            "base = \"default.toml\"\n[control]\nphi_xy_mps = -1.0\n",
+        );
+        let err = Params::load(&over).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            format!(
+                "{}: key `control.phi_xy_mps` = -1 is invalid; allowed: (0, 10]",
+                over.display()
+            )
+        );
+        let over = write(
+            &dir,
+            "over2.toml",
+            "base = \"default.toml\"\n[planner]\na_max_mps2 = -1.0\n",
+        );
+        let msg = Params::load(&over).unwrap_err().to_string();
+        assert!(
+            msg.starts_with(&format!(
+                "{}: key `planner.a_max_mps2` = -1 is invalid; allowed: (0, ",
+                over.display()
+            )),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn given_bad_value_in_base_when_override_loaded_then_error_names_base_file() {
+        let dir = layer_dir("bad-base");
+        let bad = Params::default_file_text().replacen("phi_xy_mps = 0.3", "phi_xy_mps = 0.0", 1);
+        let mid = write(&dir, "mid.toml", &bad);
+        let top = write(
+            &dir,
+            "top.toml",
+            "base = \"mid.toml\"\n[planner]\nj_max_mps3 = 20.0\n",
+        );
+        let err = Params::load(&top).unwrap_err();
+        match &err {
+            ParamsError::Invalid { file, source } => {
+                assert_eq!(*file, mid.display().to_string());
+                assert_eq!(source.key, "control.phi_xy_mps");
+            }
+            other => panic!("wrong error kind {other:?}"),
+        }
+        // Through two levels: the value comes from the middle file of top -> mid2 -> default.
+        let mid2 = write(
+            &dir,
+            "mid2.toml",
+            "base = \"default.toml\"\n[wind]\nmean_mps = [1.0, 2.0]\n",
+        );
+        let top2 = write(
+            &dir,
+            "top2.toml",
+            "base = \"mid2.toml\"\n[fsm]\nend_distance_m = 0.1\n",
+        );
+        let msg = Params::load(&top2).unwrap_err().to_string();
+        assert!(
+            msg.starts_with(&format!("{}: key `wind.mean_mps`", mid2.display())),
+            "{msg}"
+        );
+        // A type error in the base names the base too, and the key.
+        let typo =
+            Params::default_file_text().replacen("mass_kg = 0.564", "mass_kg = \"heavy\"", 1);
+        let base = write(&dir, "typed.toml", &typo);
+        let top3 = write(
+            &dir,
+            "top3.toml",
+            "base = \"typed.toml\"\n[fsm]\nend_distance_m = 0.1\n",
+        );
+        let err = Params::load(&top3).unwrap_err();
+        let msg = err.to_string();
+        assert!(matches!(err, ParamsError::Parse { .. }), "{err:?}");
+        assert!(
+            msg.starts_with(&format!("{}: key `vehicle.mass_kg`", base.display())),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn given_type_error_in_override_when_loaded_then_error_names_override_file_and_key() {
+        let dir = layer_dir("type-override");
+        let over = write(
+            &dir,
+            "over.toml",
+            "base = \"default.toml\"\n[control]\nvariant = \"magic\"\n",
+        );
+        let msg = Params::load(&over).unwrap_err().to_string();
+        assert!(
+            msg.starts_with(&format!("{}: key `control.variant`", over.display())),
+            "{msg}"
+        );
+        assert!(msg.contains("magic") && msg.contains("turbulent"), "{msg}");
+    }
+
+    #[test]
+    fn given_unknown_key_in_override_when_loaded_then_error_names_file_and_dotted_key() {
+        let dir = layer_dir("unknown-key");
+        let base = dir.join("default.toml");
+        let over = write(
+            &dir,
+            "over.toml",
+            "base = \"default.toml\"\n[planner]\nhorizon_stepz = 3\n",
+        );
+        let err = Params::load(&over).unwrap_err();
+        assert!(matches!(err, ParamsError::Parse { .. }), "{err:?}");
+        assert_eq!(
+            err.to_string(),
+            format!(
+                "{}: unknown key `planner.horizon_stepz`: not in base {}",
+                over.display(),
+                base.display()
+            )
+        );
+        let over = write(
+            &dir,
+            "over2.toml",
+            "base = \"default.toml\"\n[plannr]\ndt_s = 0.1\n",
+        );
+        let msg = Params::load(&over).unwrap_err().to_string();
+        assert!(msg.contains("unknown key `plannr`"), "{msg}");
+    }
+
+    #[test]
+    fn given_base_cycle_when_loaded_then_error_names_the_chain() {
+        let dir = layer_dir("cycle");
+        let a = write(&dir, "a.toml", "base = \"b.toml\"\n");
+        let b = write(&dir, "b.toml", "base = \"a.toml\"\n");
+        let err = Params::load(&a).unwrap_err();
+        assert!(matches!(err, ParamsError::Base { .. }), "{err:?}");
+        let (a, b) = (a.display().to_string(), b.display().to_string());
+        assert_eq!(
+            err.to_string(),
+            format!("{b}: base cycle: {a} -> {b} -> {a}")
+        );
+        let own = write(&dir, "own.toml", "base = \"own.toml\"\n");
+        let msg = Params::load(&own).unwrap_err().to_string();
+        assert!(msg.contains("base cycle"), "{msg}");
+    }
+
+    #[test]
+    fn given_more_than_eight_bases_when_loaded_then_error_names_the_chain() {
+        let dir = layer_dir("deep");
+        write(&dir, "l0.toml", "base = \"default.toml\"\n");
+        for i in 1..=MAX_BASE_DEPTH {
+            write(
+                &dir,
+                &format!("l{i}.toml"),
+                &format!("base = \"l{}.toml\"\n", i - 1),
+            );
+        }
+        // l7 -> ... -> l0 -> default: 8 bases, accepted.
+        let ok = dir.join(format!("l{}.toml", MAX_BASE_DEPTH - 1));
+        assert_eq!(Params::load(&ok).unwrap(), Params::defaults().unwrap());
+        let deep = dir.join(format!("l{MAX_BASE_DEPTH}.toml"));
+        let msg = Params::load(&deep).unwrap_err().to_string();
+        assert!(msg.contains("more than 8 bases"), "{msg}");
+        assert!(
+            msg.contains("l8.toml -> ") && msg.contains("default.toml"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn given_missing_base_file_when_loaded_then_error_names_including_file_and_base() {
+        let dir = layer_dir("missing-base");
+        let over = write(&dir, "over.toml", "base = \"nope.toml\"\n");
+        let err = Params::load(&over).unwrap_err();
+        match &err {
+            ParamsError::Base { file, message } => {
+                assert_eq!(*file, over.display().to_string());
+                assert!(
+                    message.contains(&dir.join("nope.toml").display().to_string()),
+                    "{message}"
+                );
+            }
+            other => panic!("wrong error kind {other:?}"),
+        }
+        let over = write(&dir, "num.toml", "base = 3\n");
+        let msg = Params::load(&over).unwrap_err().to_string();
+        assert!(msg.contains("must be a string"), "{msg}");
+    }
+
+    #[test]
+    fn given_base_lacking_a_key_when_merged_then_top_file_says_merged_result_lacks_it() {
+        let dir = layer_dir("missing-key");
+        let short = Params::default_file_text().replacen("mass_kg = 0.564", "", 1);
+        write(&dir, "short.toml", &short);
+        let top = write(
+            &dir,
+            "top.toml",
+            "base = \"short.toml\"\n[fsm]\nend_distance_m = 0.1\n",
+        );
+        let err = Params::load(&top).unwrap_err();
+        let msg = err.to_string();
+        assert!(matches!(err, ParamsError::Parse { .. }), "{err:?}");
+        assert!(
+            msg.starts_with(&format!(
+                "{}: missing key `vehicle.mass_kg`: the merged result of",
+                top.display()
+            )),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn given_from_toml_str_with_base_then_base_is_relative_to_the_files_directory() {
+        let file = repo_file("params/inline.toml");
+        let p = Params::from_toml_str(
+            "base = \"default.toml\"\n[fsm]\ngeofence_radius_m = 500.0\n",
+            &file.display().to_string(),
+        )
+        .unwrap();
+        let mut want = Params::defaults().unwrap();
+        want.fsm.geofence_radius_m = 500.0;
+        assert_eq!(p, want);
+    }
+
+    #[test]
+    fn given_layered_scenario_files_when_loaded_then_equal_to_the_old_full_files() {
+        for name in ["static", "truck"] {
+            let layered = Params::load(&repo_file(&format!("params/{name}.toml"))).unwrap();
+            let full =
+                Params::load(&repo_file(&format!("tests/data/params_full/{name}.toml"))).unwrap();
+            assert_eq!(layered, full, "{name}");
+            assert_ne!(layered, Params::defaults().unwrap(), "{name}");
+        }
+    }
+
+    #[test]
+    fn given_layered_scenario_files_then_every_override_differs_from_the_default() {
+        let default: toml::Table = Params::default_file_text().parse().unwrap();
+        for name in ["static", "truck"] {
+            let text = std::fs::read_to_string(repo_file(&format!("params/{name}.toml"))).unwrap();
+            let mut over: toml::Table = text.parse().unwrap();
+            assert_eq!(over.remove("base").unwrap().as_str(), Some("default.toml"));
+            for (section, keys) in &over {
+                for (key, value) in keys.as_table().unwrap() {
+                    assert_ne!(
+                        Some(value),
+                        default[section].get(key),
+                        "{name}: {section}.{key} repeats the default"
+                    );
+                }
+            }
+        }
     }
 }
