@@ -229,20 +229,10 @@ pub struct FsmStatus {
     pub first_landing_s: Option<f64>,
 }
 
-/// Errors building the FSM.
+/// Errors building the FSM. None at present: its parameters' ranges are checked in one place,
+/// [`Params::validate`](crate::params::Params::validate), before any constructor sees them.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum FsmError {
-    /// A parameter the FSM needs is unusable.
-    #[error("fsm parameter `{key}` = {value} is unusable: {reason}")]
-    BadParam {
-        /// Dotted key.
-        key: &'static str,
-        /// Value.
-        value: f64,
-        /// Why.
-        reason: &'static str,
-    },
-}
+pub enum FsmError {}
 
 /// The state machine.
 #[derive(Debug, Clone)]
@@ -260,16 +250,9 @@ pub struct Fsm {
 }
 
 impl Fsm {
-    /// Builds the FSM in Stand By.
+    /// Builds the FSM in Stand By from validated params ([`Params::validate`]).
     pub fn new(params: &Params) -> Result<Self, FsmError> {
         let p = params.fsm.clone();
-        if !(p.lost_detection_timeout_s > 0.0) {
-            return Err(FsmError::BadParam {
-                key: "fsm.lost_detection_timeout_s",
-                value: p.lost_detection_timeout_s,
-                reason: "must be positive",
-            });
-        }
         Ok(Self {
             p,
             deck_height_m: params.platform.deck_height_m,

@@ -164,20 +164,11 @@ pub struct PlatformEkf {
     status: EkfStatus,
 }
 
-/// Errors building the filter.
+/// Errors building the filter. None at present: its parameters' ranges (`ekf.gate_probability`
+/// in (0.5, 1) among them) are checked in one place,
+/// [`Params::validate`](crate::params::Params::validate), before any constructor sees them.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum EkfError {
-    /// A parameter the filter needs is unusable.
-    #[error("ekf parameter `{key}` = {value} is unusable: {reason}")]
-    BadParam {
-        /// Dotted key.
-        key: &'static str,
-        /// Value.
-        value: f64,
-        /// Why.
-        reason: &'static str,
-    },
-}
+pub enum EkfError {}
 
 /// Chi-square CDF with 2 or 3 degrees of freedom.
 fn chi2_cdf(x: f64, dof: u32) -> f64 {
@@ -302,15 +293,10 @@ fn propagate(
 }
 
 impl PlatformEkf {
-    /// Builds an uninitialised filter; the first measurement with a heading initialises it.
+    /// Builds an uninitialised filter from validated params
+    /// ([`Params::validate`](crate::params::Params::validate)); the first measurement with a
+    /// heading initialises it.
     pub fn new(params: &EkfParams) -> Result<Self, EkfError> {
-        if !(params.gate_probability > 0.5 && params.gate_probability < 1.0) {
-            return Err(EkfError::BadParam {
-                key: "ekf.gate_probability",
-                value: params.gate_probability,
-                reason: "must be in (0.5, 1)",
-            });
-        }
         Ok(Self {
             params: params.clone(),
             gate_2dof: chi2_quantile(params.gate_probability, 2),

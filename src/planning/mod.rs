@@ -85,19 +85,10 @@ pub use trajectory::{KinematicState, Trajectory, TrajectorySample};
 use crate::estimation::PlatformState;
 use crate::params::PlannerParams;
 
-/// Errors from building a [`Planner`] (bad parameters or solver setup).
+/// Errors from building a [`Planner`] (solver setup). The parameters' ranges are checked in one
+/// place, [`Params::validate`](crate::params::Params::validate), before the planner sees them.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PlanError {
-    /// A parameter is out of the range the planner can work with.
-    #[error("key `{key}` = {value} is invalid for the planner; allowed: {allowed}")]
-    InvalidParam {
-        /// Dotted key, e.g. `planner.dt_s`.
-        key: &'static str,
-        /// The offending value.
-        value: f64,
-        /// The allowed range.
-        allowed: &'static str,
-    },
     /// The QP for the nominal horizon could not be built.
     #[error("building the {steps}-step QP failed: {message}")]
     Setup {
@@ -225,39 +216,10 @@ pub struct Planner {
     last_success_s: Option<f64>,
 }
 
-fn positive(key: &'static str, v: f64) -> Result<(), PlanError> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err(PlanError::InvalidParam {
-            key,
-            value: v,
-            allowed: "finite and > 0",
-        })
-    }
-}
-
 impl Planner {
-    /// Builds the planner and the QP of the nominal horizon (others are built on first use).
+    /// Builds the planner and the QP of the nominal horizon (others are built on first use),
+    /// from validated params ([`Params::validate`](crate::params::Params::validate)).
     pub fn new(params: &PlannerParams) -> Result<Self, PlanError> {
-        positive(
-            "planner.search_cruise_speed_mps",
-            params.search_cruise_speed_mps,
-        )?;
-        if !(params.min_jerk_time_factor >= 1.0 && params.min_jerk_time_factor.is_finite()) {
-            return Err(PlanError::InvalidParam {
-                key: "planner.min_jerk_time_factor",
-                value: params.min_jerk_time_factor,
-                allowed: "[1, inf)",
-            });
-        }
-        if params.horizon_steps < 2 || params.horizon_steps > params.max_steps {
-            return Err(PlanError::InvalidParam {
-                key: "planner.horizon_steps",
-                value: params.horizon_steps as f64,
-                allowed: "[2, planner.max_steps]",
-            });
-        }
         let mut solver = TrajectorySolver::new(
             params.dt_s,
             params.a_max_mps2,

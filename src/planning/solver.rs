@@ -220,33 +220,23 @@ fn check_axis(bd: &AxisBoundary, interior: &[f64], limits: &Limits) -> Result<()
 
 impl TrajectorySolver {
     /// A solver for step `dt_s`, bounds `a_max_mps2`, `j_max_mps3` and horizons up to `max_steps`.
+    ///
+    /// The values are those of validated params (`planner.dt_s`, `planner.a_max_mps2`,
+    /// `planner.j_max_mps3`, `planner.max_steps`): their ranges are checked in one place,
+    /// [`Params::validate`](crate::params::Params::validate).
     pub fn new(
         dt_s: f64,
         a_max_mps2: f64,
         j_max_mps3: f64,
         max_steps: usize,
     ) -> Result<Self, PlanError> {
-        let check = |key: &'static str, v: f64| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(PlanError::InvalidParam {
-                    key,
-                    value: v,
-                    allowed: "finite and > 0",
-                })
-            }
-        };
-        check("planner.dt_s", dt_s)?;
-        check("planner.a_max_mps2", a_max_mps2)?;
-        check("planner.j_max_mps3", j_max_mps3)?;
-        if max_steps < 2 {
-            return Err(PlanError::InvalidParam {
-                key: "planner.max_steps",
-                value: max_steps as f64,
-                allowed: ">= 2",
-            });
-        }
+        debug_assert!(
+            [dt_s, a_max_mps2, j_max_mps3]
+                .iter()
+                .all(|v| v.is_finite() && *v > 0.0)
+                && max_steps >= 2,
+            "unvalidated planner params"
+        );
         let mut cache = Vec::with_capacity(max_steps + 1);
         cache.resize_with(max_steps + 1, || None);
         let n = max_steps;
