@@ -1929,4 +1929,101 @@ mod tests {
             }
         }
     }
+
+    #[test]
+    fn given_values_the_constructors_used_to_reject_when_validated_then_validate_rejects_them() {
+        // Params::validate is the one place of these ranges (Fsm::new, PlatformEkf::new,
+        // Planner::new and TrajectorySolver::new no longer re-check them).
+        for (line, bad, key, allowed) in [
+            (
+                "min_jerk_time_factor = 1.3",
+                "min_jerk_time_factor = 0.9",
+                "planner.min_jerk_time_factor",
+                "[1, 5]",
+            ),
+            (
+                "min_jerk_time_factor = 1.3",
+                "min_jerk_time_factor = 6.0",
+                "planner.min_jerk_time_factor",
+                "[1, 5]",
+            ),
+            (
+                "gate_probability = 0.999",
+                "gate_probability = 1.0",
+                "ekf.gate_probability",
+                "(0.5, 1)",
+            ),
+            (
+                "lost_detection_timeout_s = 0.8",
+                "lost_detection_timeout_s = 0.0",
+                "fsm.lost_detection_timeout_s",
+                "(0, 10]",
+            ),
+            (
+                "search_cruise_speed_mps = 2.0",
+                "search_cruise_speed_mps = -1.0",
+                "planner.search_cruise_speed_mps",
+                "(0, 50]",
+            ),
+            ("dt_s = 0.05", "dt_s = 0.0", "planner.dt_s", "[0.005, 0.5]"),
+            (
+                "j_max_mps3 = 12.0",
+                "j_max_mps3 = inf",
+                "planner.j_max_mps3",
+                "(0, 500]",
+            ),
+            (
+                "horizon_steps = 20",
+                "horizon_steps = 1",
+                "planner.horizon_steps",
+                "[2, 2000]",
+            ),
+            (
+                "max_steps = 240",
+                "max_steps = 10",
+                "planner.max_steps",
+                "[planner.horizon_steps = 20, 2000]",
+            ),
+        ] {
+            match Params::from_toml_str(&with(line, bad), "f.toml").unwrap_err() {
+                ParamsError::Invalid { source, .. } => {
+                    assert_eq!(
+                        (source.key.as_str(), source.allowed.as_str()),
+                        (key, allowed),
+                        "{bad}"
+                    );
+                }
+                other => panic!("{bad}: wrong error kind {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn given_stray_key_in_base_when_override_loaded_then_error_names_base_file_and_key() {
+        let dir = layer_dir("stray-base");
+        let stray = with("[planner]", "[planner]\nhorizon_stepz = 3");
+        let base = write(&dir, "stray.toml", &stray);
+        let top = write(
+            &dir,
+            "top.toml",
+            "base = \"stray.toml\"\n[fsm]\nend_distance_m = 0.1\n",
+        );
+        let msg = Params::load(&top).unwrap_err().to_string();
+        assert!(
+            msg.starts_with(&format!(
+                "{}: key `planner.horizon_stepz`: unknown field",
+                base.display()
+            )),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn given_zero_sysid_when_validated_then_the_error_names_that_key() {
+        let text = with("own_sysid = 1", "own_sysid = 0");
+        match Params::from_toml_str(&text, "f.toml").unwrap_err() {
+            ParamsError::Invalid { source, .. } => assert_eq!(source.key, "app.own_sysid"),
+            other => panic!("wrong error kind {other:?}"),
+        }
+    }
 }
