@@ -1023,7 +1023,10 @@ impl Params {
                 return Err(invalid(
                     "app.ground_vehicle_link",
                     format!("\"{}\"", a.ground_vehicle_link),
-                    format!("empty (the autopilot's link), or {link_forms} ({})", e.problem),
+                    format!(
+                        "empty (the autopilot's link), or {link_forms} ({})",
+                        e.problem
+                    ),
                 ));
             }
         }

@@ -35,17 +35,18 @@ fn app_bin() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_dynland"))
 }
 
-/// `dynland-sitl` next to the app binary, built when missing (same profile).
-fn sitl_bin() -> PathBuf {
-    let bin = app_bin().with_file_name("dynland-sitl");
+/// A workspace binary next to the app binary, built when missing (same profile).
+fn sibling_bin(name: &str) -> PathBuf {
+    let bin = app_bin().with_file_name(name);
     if !bin.exists() {
         let mut cmd = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
-        cmd.current_dir(root())
-            .args(["build", "-p", "dynland-sitl"]);
+        cmd.current_dir(root()).args(["build", "-p", name]);
         if app_bin().parent().is_some_and(|d| d.ends_with("release")) {
             cmd.arg("--release");
         }
-        let st = cmd.status().expect("run cargo build -p dynland-sitl");
+        let st = cmd
+            .status()
+            .unwrap_or_else(|e| panic!("run cargo build -p {name}: {e}"));
         assert!(
             st.success() && bin.exists(),
             "cannot build {}",
@@ -53,6 +54,16 @@ fn sitl_bin() -> PathBuf {
         );
     }
     bin
+}
+
+/// `dynland-sitl` next to the app binary.
+fn sitl_bin() -> PathBuf {
+    sibling_bin("dynland-sitl")
+}
+
+/// `dynland-tools` next to the app binary (`dynland demo` runs it).
+fn tools_bin() -> PathBuf {
+    sibling_bin("dynland-tools")
 }
 
 fn tmp_dir(name: &str) -> PathBuf {
@@ -286,6 +297,7 @@ fn end_kind(report: &Value) -> &str {
 /// `dynland demo --json` on a scenario; returns the exit status and the outcome.
 fn demo(scenario: &str, seed: u64, out: &Path) -> (ExitStatus, Value) {
     let _ = sitl_bin();
+    let _ = tools_bin();
     let mut app = Command::new(app_bin())
         .current_dir(root())
         .args(["demo", "--scenario", scenario, "--seed", &seed.to_string()])

@@ -198,10 +198,10 @@ impl Shell {
                         self.node.on_vision(m);
                     }
                 }
-                VisionEvent::Source(e) => self.out.records.push((
-                    t,
-                    event("camera", format!("camera source: {e}")),
-                )),
+                VisionEvent::Source(e) => self
+                    .out
+                    .records
+                    .push((t, event("camera", format!("camera source: {e}")))),
                 VisionEvent::Stalled { t_s } => self.out.records.push((
                     t,
                     event("camera_stalled", format!("no camera frame at {t_s:.2} s")),

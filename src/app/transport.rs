@@ -29,8 +29,8 @@ use tokio_serial::SerialStream;
 /// Linux `Bxxx` rates in that span, which include every PX4 `SER_TELx_BAUD` choice from 9600
 /// up). Anything else is refused as a likely typo (92160 for 921600).
 pub const STANDARD_BAUD_RATES: [u32; 16] = [
-    9_600, 19_200, 38_400, 57_600, 115_200, 230_400, 460_800, 500_000, 576_000, 921_600,
-    1_000_000, 1_152_000, 1_500_000, 2_000_000, 2_500_000, 3_000_000,
+    9_600, 19_200, 38_400, 57_600, 115_200, 230_400, 460_800, 500_000, 576_000, 921_600, 1_000_000,
+    1_152_000, 1_500_000, 2_000_000, 2_500_000, 3_000_000,
 ];
 
 /// The accepted URL forms, for error messages.
@@ -133,7 +133,9 @@ fn parse_socket_addr(s: &str) -> Result<SocketAddr, String> {
     };
     // `::1:14550` (IPv6 without brackets) would split inside the address.
     if host.contains(':') && !(host.starts_with('[') && host.ends_with(']')) {
-        return Err(format!("IPv6 address `{host}` must be in brackets: [{host}]:PORT"));
+        return Err(format!(
+            "IPv6 address `{host}` must be in brackets: [{host}]:PORT"
+        ));
     }
     let ip_text = host
         .strip_prefix('[')
@@ -142,9 +144,9 @@ fn parse_socket_addr(s: &str) -> Result<SocketAddr, String> {
     if ip_text.is_empty() {
         return Err(format!("missing the IP address before `:{port}`"));
     }
-    let ip: IpAddr = ip_text.parse().map_err(|_| {
-        format!("`{ip_text}` is not an IP address (host names are not resolved)")
-    })?;
+    let ip: IpAddr = ip_text
+        .parse()
+        .map_err(|_| format!("`{ip_text}` is not an IP address (host names are not resolved)"))?;
     if port.is_empty() {
         return Err(format!("missing the port after `{host}:`"));
     }
@@ -441,10 +443,11 @@ impl Link {
                     .parity(tokio_serial::Parity::None)
                     .stop_bits(tokio_serial::StopBits::One)
                     .flow_control(tokio_serial::FlowControl::None);
-                let port = SerialStream::open(&builder).map_err(|source| LinkError::SerialOpen {
-                    url: url.to_string(),
-                    source,
-                })?;
+                let port =
+                    SerialStream::open(&builder).map_err(|source| LinkError::SerialOpen {
+                        url: url.to_string(),
+                        source,
+                    })?;
                 Transport::Serial {
                     port,
                     rx: vec![0; SERIAL_RX_LEN].into_boxed_slice(),

@@ -25,15 +25,13 @@ pub mod link;
 pub mod mission;
 pub mod telemetry;
 
-use crate::estimation::{
-    MeasurementSource, PlatformEstimate, PlatformMeasurement, UpdateOutcome,
-};
+use crate::estimation::{MeasurementSource, PlatformEstimate, PlatformMeasurement, UpdateOutcome};
 use crate::fsm::{FlightState, TransitionReason};
 use crate::geo::{Geodetic, LocalFrame};
 use crate::lander::{Lander, LanderCommand, LanderError, LanderInput};
 use crate::log::records::{
-    EventRecord, FsmRecord, MeasurementRecord, PlanRecord, PlatformRecord, Record,
-    ReferenceRecord, SetpointRecord, VehicleRecord,
+    EventRecord, FsmRecord, MeasurementRecord, PlanRecord, PlatformRecord, Record, ReferenceRecord,
+    SetpointRecord, VehicleRecord,
 };
 use crate::params::{ControllerVariant, Params};
 use crate::planning::Objective;
@@ -329,7 +327,8 @@ impl CompanionNode {
             return;
         };
         match ev {
-            AutopilotEvent::LocalPosition { t_s, pose } | AutopilotEvent::Attitude { t_s, pose } => {
+            AutopilotEvent::LocalPosition { t_s, pose }
+            | AutopilotEvent::Attitude { t_s, pose } => {
                 if self.time_base == TimeBase::Estimated {
                     self.clock.observe(local_s, t_s);
                 }
@@ -419,7 +418,12 @@ impl CompanionNode {
         }
     }
 
-    fn attitude_setpoint(&mut self, now: f64, q: &UnitQuaternion<f64>, thrust_norm: f64) -> MavMessage {
+    fn attitude_setpoint(
+        &mut self,
+        now: f64,
+        q: &UnitQuaternion<f64>,
+        thrust_norm: f64,
+    ) -> MavMessage {
         self.status.setpoints += 1;
         link::attitude_target(
             wrap_time_ms(now),

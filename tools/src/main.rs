@@ -89,6 +89,3 @@ fn main() -> ExitCode {
         Some(Command::Campaign(a)) => exit_with(campaign::run_cli(a).map(|()| true)),
     }
 }
-
-
-

@@ -10,11 +10,11 @@
 //! sequence ([`approach_shot`]: consecutive 30 fps frames of an approach from 3.5 m to 0.5 m
 //! with attitude jitter, sideways drift and motion blur) processed as in flight, crops on.
 
+use dynland::params::Params;
 use dynland::vision::Frame;
+use dynland::vision::VisionError;
 use dynland::vision::{PoseHistory, VehiclePose};
 use dynland::vision::{VisionOutcome, VisionPipeline};
-use dynland::vision::VisionError;
-use dynland::params::Params;
 use dynland_sitl::camera::{
     BodyState, CameraConfig, CameraError, PlatformPose, Renderer, SceneGeometry, TagSpec,
 };

@@ -2,11 +2,19 @@
 // Test helpers outside #[test] functions panic on purpose too.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use dynland_tools::campaign::runner::{run_one, RunResult};
-use dynland_tools::campaign::{load_options, parse_seed_range, read_runs, run_seeds, stats};
 use dynland::params::ControllerVariant;
 use dynland::vision::VisionPipeline;
+use dynland_tools::campaign::result::{RunOutcome, RunResult};
+use dynland_tools::campaign::runner::run_one;
+use dynland_tools::campaign::{load_options, parse_seed_range, read_runs, run_seeds, stats};
 use std::path::Path;
+
+/// Tests run from the workspace root (the params and scenario paths are relative to it; every
+/// test sets the same directory).
+fn at_root() {
+    std::env::set_current_dir(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(".."))
+        .expect("cd to the workspace root");
+}
 
 /// Options for a short moving-platform flight (time limit cut so that the debug build stays
 /// quick; the first detection is at about 7 s).
@@ -32,6 +40,7 @@ fn without_wall(mut r: RunResult) -> RunResult {
 /// bundled params file validates.
 #[test]
 fn bundled_scenarios_and_their_params_agree() {
+    at_root();
     for name in ["static", "moving", "truck"] {
         let file = dynland_tools::demo::default_params_for(name);
         let o = load_options(&file, name, None).unwrap_or_else(|e| panic!("{name}: {e}"));
@@ -60,6 +69,7 @@ fn bundled_scenarios_and_their_params_agree() {
 
 #[test]
 fn same_seed_gives_the_same_run_twice() {
+    at_root();
     let opts = short_options(9.0);
     let mut pipe = VisionPipeline::new(&opts.params).expect("pipeline");
     let a = run_one(&opts, 3, &mut pipe).expect("run a");
@@ -82,6 +92,7 @@ fn same_seed_gives_the_same_run_twice() {
 
 #[test]
 fn view_gate_skips_frames_without_changing_the_flight() {
+    at_root();
     // Given the moving scenario flown with the view gate on (whole frames), and with it off
     let opts = short_options(9.0);
     let mut whole = opts.clone();
@@ -125,6 +136,7 @@ fn view_gate_skips_frames_without_changing_the_flight() {
 
 #[test]
 fn rendering_on_demand_flies_the_same_flight() {
+    at_root();
     // Given the moving scenario flown with only the pixels the detector reads rendered (the
     // default), and with every searched frame rendered whole
     let opts = short_options(9.0);
@@ -144,6 +156,7 @@ fn rendering_on_demand_flies_the_same_flight() {
 
 #[test]
 fn short_campaign_summary_is_consistent() {
+    at_root();
     let opts = short_options(5.0);
     let bar = indicatif::ProgressBar::hidden();
     let seen = std::sync::atomic::AtomicU64::new(0);
@@ -161,9 +174,9 @@ fn short_campaign_summary_is_consistent() {
         vec![10, 11]
     );
     for r in &runs {
-        assert_ne!(r.outcome, "error", "{r:?}");
+        assert_ne!(r.outcome, RunOutcome::Error, "{r:?}");
         // 5 s is before any landing: the world times out.
-        assert_eq!(r.outcome, "timeout", "{r:?}");
+        assert_eq!(r.outcome, RunOutcome::Timeout, "{r:?}");
         assert!(r.sim_time_s >= 5.0 && r.sim_time_s < 12.0, "{r:?}");
     }
     let s = stats::summarize(&runs);
@@ -205,6 +218,7 @@ fn short_campaign_summary_is_consistent() {
 
 #[test]
 fn seed_ranges_parse() {
+    at_root();
     assert_eq!(parse_seed_range("3..7").expect("ok"), 3..7);
     assert!(parse_seed_range("7..3").is_err());
     assert!(parse_seed_range("7").is_err());

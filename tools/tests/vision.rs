@@ -5,13 +5,13 @@
 
 use dynland::estimation::MeasurementSource;
 use dynland::params::PnpMethod;
-use dynland_tools::vision_bench::{self, render_shots, RenderedFrame, Shot};
 use dynland::vision::source::{encode_header, FrameSource, SitlSource, SourceError};
 use dynland::vision::worker::{VisionEvent, VisionWorker};
 use dynland::vision::{
     Frame, PixelRect, PoseHistory, TagDetector, VehiclePose, VisionOutcome, VisionPipeline,
 };
 use dynland::Params;
+use dynland_tools::vision_bench::{self as bench, render_shots, RenderedFrame, Shot};
 use std::io::Write;
 use std::net::TcpListener;
 use std::sync::Arc;

@@ -10,8 +10,8 @@ pub mod result;
 pub mod runner;
 pub mod stats;
 
-use dynland::params::{ControllerVariant, LandingStrategy, Params};
 use clap::{Args, Subcommand, ValueEnum};
+use dynland::params::{ControllerVariant, LandingStrategy, Params};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use result::{RunResult, TraceRow, VisionTraceRow};

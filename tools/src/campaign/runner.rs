@@ -237,10 +237,22 @@ pub fn run_one(
         }
 
         // Camera: the pending frame's detection when due (or when the next frame comes).
-        let detect_due = pending.as_ref().is_some_and(|p| p.detect_at_s <= now + 1e-9);
+        let detect_due = pending
+            .as_ref()
+            .is_some_and(|p| p.detect_at_s <= now + 1e-9);
         if detect_due || (pending.is_some() && step.frame.is_some()) {
             if let Some(p) = pending.take() {
-                detect(opts, &mut node, pipeline, &mut renderer, &scene, &mut frame, p, now, &mut obs)?;
+                detect(
+                    opts,
+                    &mut node,
+                    pipeline,
+                    &mut renderer,
+                    &scene,
+                    &mut frame,
+                    p,
+                    now,
+                    &mut obs,
+                )?;
             }
         }
         if let Some(due) = step.frame.take() {

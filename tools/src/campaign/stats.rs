@@ -89,7 +89,10 @@ pub struct Summary {
 /// Summarises runs.
 pub fn summarize(runs: &[RunResult]) -> Summary {
     let n = runs.len();
-    let landed: Vec<&RunResult> = runs.iter().filter(|r| r.outcome == RunOutcome::Landed).collect();
+    let landed: Vec<&RunResult> = runs
+        .iter()
+        .filter(|r| r.outcome == RunOutcome::Landed)
+        .collect();
     let (lo, hi) = wilson_95(landed.len(), n);
     let mut outcomes: Vec<(String, usize)> = vec![];
     for r in runs {
