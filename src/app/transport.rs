@@ -224,16 +224,20 @@ enum Candidate {
     Incomplete,
     /// Not a frame: skip the magic byte.
     Invalid,
-    /// A CRC-valid frame of `len` bytes, decoded if the dialect knows it.
+    /// A CRC-valid frame of `len` bytes; its payload is at `payload` (from the magic byte).
     Frame {
         len: usize,
-        decoded: Option<(MavHeader, MavMessage)>,
+        version: MavlinkVersion,
+        id: u32,
+        header: MavHeader,
+        payload: std::ops::Range<usize>,
     },
 }
 
-/// Examines the bytes from a magic byte on (`b[0]` is `0xFE` or `0xFD`). The same checks as
-/// mavlink's own reader: supported incompatibility flags, the length (32-bit system id and
+/// Examines the bytes from a magic byte on (`b[0]` is `0xFE` or `0xFD`), with the same checks
+/// as mavlink's own reader: supported incompatibility flags, the length (32-bit system id and
 /// signature included; the signature is not verified), the CRC with the dialect's CRC_EXTRA.
+/// Decoding the payload is left to the caller.
 fn candidate(b: &[u8]) -> Candidate {
     let version = match b.first() {
         Some(&STX_V1) => MavlinkVersion::V1,
@@ -295,15 +299,17 @@ fn candidate(b: &[u8]) -> Candidate {
     };
     Candidate::Frame {
         len,
-        decoded: MavMessage::parse(version, id, &b[1 + header_len..crc_at])
-            .ok()
-            .map(|m| (header, m)),
+        version,
+        id,
+        header,
+        payload: 1 + header_len..crc_at,
     }
 }
 
 /// Reassembles MAVLink frames from a byte stream read in arbitrary chunks (pure).
 ///
-/// Keeps at most one incomplete frame's bytes (under 280) between pushes. A magic byte whose
+/// Keeps at most one incomplete frame's bytes (fewer than [`mavlink::consts::MAX_FRAME_SIZE`])
+/// between pushes. A magic byte whose
 /// header announces more bytes than have arrived holds the frames behind it until those bytes
 /// arrive (as in any MAVLink stream parser); then a bad CRC makes it skip that one byte.
 #[derive(Debug, Default, Clone)]
@@ -357,13 +363,20 @@ impl StreamReassembler {
                     discarded += 1;
                     start += 1;
                 }
-                Candidate::Frame { len, decoded } => {
-                    match decoded {
-                        Some(m) => {
-                            out.push(m);
+                Candidate::Frame {
+                    len,
+                    version,
+                    id,
+                    header,
+                    payload,
+                } => {
+                    let frame = &self.buf[start..start + len];
+                    match MavMessage::parse(version, id, &frame[payload]) {
+                        Ok(m) => {
+                            out.push((header, m));
                             parsed += 1;
                         }
-                        None => discarded += len,
+                        Err(_) => discarded += len,
                     }
                     start += len;
                 }

@@ -725,3 +725,119 @@ impl CompanionNode {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::dialects::common::{self as c, HEARTBEAT_DATA, LOCAL_POSITION_NED_DATA};
+
+    fn node(time_base: TimeBase) -> CompanionNode {
+        let p = Params::defaults().expect("defaults");
+        CompanionNode::new(&p, ControllerVariant::Turbulent, time_base, true).expect("node")
+    }
+
+    fn from(system_id: u32) -> MavHeader {
+        MavHeader {
+            system_id,
+            component_id: 1,
+            sequence: 0,
+        }
+    }
+
+    fn heartbeat() -> MavMessage {
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: c::MavType::MAV_TYPE_QUADROTOR,
+            autopilot: c::MavAutopilot::MAV_AUTOPILOT_PX4,
+            base_mode: c::MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            system_status: c::MavState::MAV_STATE_STANDBY,
+            mavlink_version: 3,
+        })
+    }
+
+    fn position(time_boot_ms: u32) -> MavMessage {
+        MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+            time_boot_ms,
+            ..Default::default()
+        })
+    }
+
+    fn setpoints(out: &NodeOutput) -> usize {
+        out.messages
+            .iter()
+            .filter(|m| matches!(m, MavMessage::SET_ATTITUDE_TARGET(_)))
+            .count()
+    }
+
+    #[test]
+    fn given_a_foreign_sender_when_its_messages_arrive_then_they_are_counted_and_ignored() {
+        let mut n = node(TimeBase::Lockstep);
+        let mut out = NodeOutput::default();
+        n.on_message(0.1, &from(42), &heartbeat(), &mut out);
+        n.on_message(0.1, &from(42), &position(100), &mut out);
+        assert_eq!(n.status().foreign_messages, 2);
+        assert!(n.autopilot().last_heartbeat_s.is_none());
+        assert!(!n.autopilot().vehicle.has_position());
+        assert!(n.poses().is_empty());
+    }
+
+    #[test]
+    fn given_an_estimated_clock_when_nothing_stamped_arrived_then_only_our_heartbeat_is_sent() {
+        // Given a real link's node that has heard nothing
+        let mut n = node(TimeBase::Estimated);
+        let mut out = NodeOutput::default();
+        n.tick(0.0, &mut out);
+        // Then it sends its HEARTBEAT and no setpoint (it has no autopilot time to stamp one)
+        assert_eq!(out.messages.len(), 1);
+        assert!(matches!(out.messages[0], MavMessage::HEARTBEAT(_)));
+        assert_eq!(n.autopilot_time_s(0.0), None);
+        // When the autopilot's position stamped 100 s arrives at local 1 s
+        n.on_message(1.0, &from(1), &position(100_000), &mut out);
+        // Then the autopilot's time base is known: local 2 s is autopilot 101 s
+        let t = n.autopilot_time_s(2.0).expect("synced");
+        assert!((t - 101.0).abs() < 1e-9, "{t}");
+        assert!((n.local_time_s(101.0).expect("synced") - 2.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn given_an_autopilot_when_ticking_then_idle_setpoints_stream_and_the_heartbeat_is_1_hz() {
+        // Given an autopilot heard with a position (lockstep clock)
+        let mut n = node(TimeBase::Lockstep);
+        let mut out = NodeOutput::default();
+        n.on_message(0.0, &from(1), &heartbeat(), &mut out);
+        n.on_message(0.0, &from(1), &position(0), &mut out);
+        // When ticking at 100 Hz for 2.5 s
+        let (mut heartbeats, mut streamed) = (0, 0);
+        for k in 0..250 {
+            out.clear();
+            n.tick(f64::from(k) * 0.01, &mut out);
+            heartbeats += out
+                .messages
+                .iter()
+                .filter(|m| matches!(m, MavMessage::HEARTBEAT(_)))
+                .count();
+            streamed += setpoints(&out);
+        }
+        // Then the handshake streams one setpoint per tick from the first on, and our
+        // HEARTBEAT goes out at t = 0, 1 and 2 s
+        assert_eq!(n.phase(), MissionPhase::Handshake);
+        assert!(streamed >= 248, "{streamed}");
+        assert_eq!(heartbeats, 3);
+        assert_eq!(n.status().setpoints, streamed as u64);
+    }
+
+    #[test]
+    fn given_no_flight_when_interrupted_then_it_stops_and_says_why() {
+        let mut n = node(TimeBase::Lockstep);
+        let mut out = NodeOutput::default();
+        n.stop(0.5, StopRequest::Interrupt, &mut out);
+        assert!(n.is_done());
+        assert!(out.records.iter().any(
+            |(_, r)| matches!(r, Record::Event(e) if e.kind == "signal" && e.message == "SIGINT")
+        ));
+        // A done node asks for nothing more (its HEARTBEAT aside).
+        out.clear();
+        n.tick(0.6, &mut out);
+        assert_eq!(setpoints(&out), 0);
+    }
+}

@@ -4,8 +4,9 @@
 //! - `cargo xtask deps`: install the Debian/Ubuntu packages the project links against (apt-get,
 //!   through sudo when not root), or say exactly what to install when neither works.
 //! - `cargo xtask demo [ARGS...]`: deps, then the main job (`dynland demo ARGS...`, release build).
-//! - `cargo xtask test`: deps, then formatting, clippy, the whole test suite (Rust and the Python
-//!   interop tests against independent peers).
+//! - `cargo xtask test`: deps, then formatting, clippy, the flight-only build (and a check that
+//!   its dependency tree holds no simulator), the whole test suite (Rust and the Python interop
+//!   tests against independent peers).
 //! - `cargo xtask report [SEEDS]`: deps, then the paper's experiments as campaigns (static and
 //!   moving with the turbulence-aware and the standard BLSC and the hover-then-descend baseline,
 //!   and the truck) over seeds `0..SEEDS` (default 200), then `dynland campaign report` into
@@ -156,8 +157,18 @@ fn cargo() -> Command {
 }
 
 fn demo(args: &[String]) -> Result<(), String> {
-    // Both binaries: the demo starts dynland-sitl next to dynland.
-    run(cargo().args(["build", "--release", "-p", "dynland", "-p", "dynland-sitl"]))?;
+    // The three binaries: `dynland demo` runs dynland-tools, which starts dynland-sitl and
+    // flies the app's companion node against it.
+    run(cargo().args([
+        "build",
+        "--release",
+        "-p",
+        "dynland",
+        "-p",
+        "dynland-tools",
+        "-p",
+        "dynland-sitl",
+    ]))?;
     let target = std::env::var_os("CARGO_TARGET_DIR")
         .map(PathBuf::from)
         .unwrap_or_else(|| root().join("target"));
@@ -220,7 +231,7 @@ fn report(seeds: Option<&str>) -> Result<(), String> {
             .map_err(|_| format!("report: SEEDS must be a whole number, got `{s}`"))?,
         None => 200,
     };
-    run(cargo().args(["build", "--release", "-p", "dynland"]))?;
+    run(cargo().args(["build", "--release", "-p", "dynland", "-p", "dynland-tools"]))?;
     let target = std::env::var_os("CARGO_TARGET_DIR")
         .map(PathBuf::from)
         .unwrap_or_else(|| root().join("target"));
@@ -248,6 +259,35 @@ fn report(seeds: Option<&str>) -> Result<(), String> {
     run(&mut c)
 }
 
+/// The flight-only build (what a companion computer runs): `dynland` alone, and its normal
+/// dependency tree must not hold the simulator.
+fn flight_build() -> Result<(), String> {
+    run(cargo().args(["build", "--release", "-p", "dynland", "--bin", "dynland"]))?;
+    let shown = "cargo tree -e normal -p dynland --prefix none";
+    eprintln!("xtask: running {shown}");
+    let out = cargo()
+        .args(["tree", "-e", "normal", "-p", "dynland", "--prefix", "none"])
+        .output()
+        .map_err(|e| format!("could not start {shown}: {e}"))?;
+    if !out.status.success() {
+        return Err(format!("{shown} failed with {}", out.status));
+    }
+    let tree = String::from_utf8_lossy(&out.stdout);
+    let forbidden: Vec<&str> = tree
+        .lines()
+        .filter(|l| l.starts_with("dynland-sitl ") || l.starts_with("dynland-tools "))
+        .collect();
+    if forbidden.is_empty() {
+        eprintln!("xtask: flight build ok: no simulator or tools in `dynland`'s dependency tree");
+        Ok(())
+    } else {
+        Err(format!(
+            "the flight build depends on {}: the flight crate must not carry the simulator",
+            forbidden.join(", ")
+        ))
+    }
+}
+
 /// The Python virtual environment with the independent peers, created on first use.
 fn venv() -> Result<PathBuf, String> {
     let dir = root().join(".venv");
@@ -272,6 +312,7 @@ fn test() -> Result<(), String> {
         "-D",
         "warnings",
     ]))?;
+    flight_build()?;
     // Release build: the physics and planner tests run whole flights and Monte Carlo sets.
     run(cargo().args(["test", "--workspace", "--release", "--no-fail-fast"]))?;
     let interop = root().join("tests").join("interop");
