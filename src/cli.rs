@@ -99,10 +99,21 @@ pub fn run_fly(a: FlyArgs) -> Result<bool, String> {
         );
     } else {
         println!("end: {:?}", report.end);
-        for t in &report.transitions {
+        for t in &report.status.transitions {
             println!("  {t}");
         }
         println!("log: {}", report.log.display());
     }
     Ok(report.end == FlyEnd::Landed)
+}
+
+/// Logs to stderr with `RUST_LOG` filtering (default `info`), for the binaries.
+pub fn init_tracing() {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
 }

@@ -15,9 +15,9 @@ use crate::estimation::PlatformEstimate;
 use crate::lander::LanderError;
 use crate::log::records::Record;
 use crate::log::{FlightLog, LogError};
-use crate::node::link::{self as mav, classify, LinkCounters, MavEncoder, Sender};
+use crate::node::link::{classify, LinkCounters, MavEncoder, Sender};
 use crate::node::mission::MissionEnd;
-use crate::node::{CompanionNode, NodeOutput, StopRequest, TimeBase};
+use crate::node::{CompanionNode, NodeOutput, NodeStatus, StopRequest, TimeBase};
 use crate::params::{ControllerVariant, Params};
 use crate::vision::worker::{VisionEvent, VisionWorker};
 use crate::vision::PlatformPrior;
@@ -81,28 +81,13 @@ impl From<&MissionEnd> for FlyEnd {
 pub struct FlyReport {
     /// How it ended.
     pub end: FlyEnd,
-    /// Autopilot time the handshake completed (mission start), s.
-    pub mission_start_s: Option<f64>,
-    /// Exposure time of the first accepted tag detection, s.
-    pub first_detection_s: Option<f64>,
-    /// Autopilot time of the End transition, s.
-    pub end_s: Option<f64>,
-    /// End minus first detection, s.
+    /// End minus first detection, s (landed flights).
     pub landing_time_s: Option<f64>,
-    /// The app's own estimate of the distance to the touchdown point at End, m.
-    pub est_touchdown_error_m: Option<f64>,
-    /// The app's own estimate of the relative speed at End, m/s.
-    pub est_rel_speed_mps: Option<f64>,
-    /// FSM transitions as text.
-    pub transitions: Vec<String>,
+    /// The companion node's view of the flight and its counters.
+    #[serde(flatten)]
+    pub status: NodeStatus,
     /// Link counters (both links together).
     pub link: LinkCounters,
-    /// Ground-vehicle GPS fixes received.
-    pub gps_fixes: u64,
-    /// Vision measurements received.
-    pub vision_measurements: u64,
-    /// Replans (accepted, failed).
-    pub replans: (u64, u64),
     /// Flight log.
     pub log: PathBuf,
 }
@@ -380,30 +365,25 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
         }
         sh.drain(&mut autopilot).await;
     }
-    let st = sh.node.status().clone();
+    let status = sh.node.status().clone();
     let mut link = sh.counters;
     link.datagrams += gv_counters.datagrams;
     link.messages += gv_counters.messages;
     link.garbage_datagrams += gv_counters.garbage_datagrams;
-    link.foreign = st.foreign_messages;
-    let end = st.end.as_ref().map_or(FlyEnd::NoAutopilot, FlyEnd::from);
-    let landing_time_s = match (st.first_detection_s, st.end_s) {
+    link.foreign = status.foreign_messages;
+    let end = status
+        .end
+        .as_ref()
+        .map_or(FlyEnd::NoAutopilot, FlyEnd::from);
+    let landing_time_s = match (status.first_detection_s, status.end_s) {
         (Some(a), Some(b)) if end == FlyEnd::Landed => Some(b - a),
         _ => None,
     };
     let report = FlyReport {
         end,
-        mission_start_s: st.mission_start_s,
-        first_detection_s: sh.node.lander().first_detection_s(),
-        end_s: st.end_s,
         landing_time_s,
-        est_touchdown_error_m: st.est_touchdown_error_m,
-        est_rel_speed_mps: st.est_rel_speed_mps,
-        transitions: st.transitions,
+        status,
         link,
-        gps_fixes: st.gps_fixes,
-        vision_measurements: st.vision_measurements,
-        replans: (st.replans_accepted, st.replans_failed),
         log: opts.log_path.clone(),
     };
     if let Some(w) = sh.vision.take() {
@@ -443,6 +423,3 @@ impl SignalStream {
         std::future::pending::<()>().await
     }
 }
-
-#[allow(dead_code)]
-fn _uses(_: &mav::LinkCounters) {}

@@ -285,13 +285,13 @@ pub async fn run(opts: DemoOptions) -> Result<DemoOutcome, DemoError> {
             None
         }
     };
-    let mission = report.mission_start_s;
+    let mission = report.status.mission_start_s;
     Ok(DemoOutcome {
         scenario: scenario.display().to_string(),
         seed: opts.seed,
         controller: variant.to_string(),
         landed: landed && report.end == FlyEnd::Landed,
-        first_detection_s: match (report.first_detection_s, mission) {
+        first_detection_s: match (report.status.first_detection_s, mission) {
             (Some(d), Some(m)) => Some(d - m),
             _ => None,
         },
@@ -400,7 +400,7 @@ pub fn run_cli(a: DemoArgs) -> Result<bool, String> {
         "touchdown rel. speed:  {}",
         f(o.touchdown_rel_speed_mps, "m/s")
     );
-    for t in &o.app.transitions {
+    for t in &o.app.status.transitions {
         println!("  {t}");
     }
     println!("log:                   {}", o.log.display());

@@ -62,13 +62,7 @@ fn exit_with(r: Result<bool, String>) -> ExitCode {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    dynland::cli::init_tracing();
     let cli = Cli::parse();
     match cli.command {
         Some(Command::Demo(a)) => exit_with(demo::run_cli(a)),
