@@ -1098,14 +1098,16 @@ impl Params {
     fn validate_camera_vision(&self) -> Result<(), InvalidParam> {
         let c = &self.camera;
         const SCHEMES: [&str; 5] = ["sitl:", "v4l2:", "gst:", "file:", "dir:"];
-        if !SCHEMES
-            .iter()
-            .any(|s| c.source.starts_with(s) && c.source.len() > s.len())
+        // `none`: no camera; the app follows the ground vehicle on GPS and never lands.
+        if c.source != "none"
+            && !SCHEMES
+                .iter()
+                .any(|s| c.source.starts_with(s) && c.source.len() > s.len())
         {
             return Err(invalid(
                 "camera.source",
                 format!("\"{}\"", c.source),
-                "one of sitl:HOST:PORT, v4l2:DEVICE, gst:PIPELINE, file:PATH, dir:FOLDER",
+                "one of sitl:HOST:PORT, v4l2:DEVICE, gst:PIPELINE, file:PATH, dir:FOLDER, none",
             ));
         }
         for (key, v) in [

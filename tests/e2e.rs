@@ -142,11 +142,23 @@ struct Sim {
 impl Sim {
     /// Starts `dynland-sitl` sending the offboard link to `app_port`; `camera_port` None = no camera.
     fn start(scenario: &str, seed: u64, app_port: u16, camera_port: Option<u16>) -> Sim {
+        Sim::start_with(scenario, seed, app_port, camera_port, &["--no-gcs"])
+    }
+
+    /// [`Sim::start`] with more simulator arguments (`--no-gcs` is not implied).
+    fn start_with(
+        scenario: &str,
+        seed: u64,
+        app_port: u16,
+        camera_port: Option<u16>,
+        extra: &[&str],
+    ) -> Sim {
         let mut cmd = Command::new(sitl_bin());
         cmd.current_dir(root())
             .arg("--scenario")
             .arg(format!("params/scenarios/{scenario}.toml"))
-            .args(["--seed", &seed.to_string(), "--json", "--no-gcs"])
+            .args(["--seed", &seed.to_string(), "--json"])
+            .args(extra)
             .args(["--offboard-port", &app_port.to_string()])
             .args(["--offboard-local-port", "0", "--linger-s", "3"]);
         match camera_port {
@@ -715,4 +727,143 @@ fn given_params_with_a_bad_value_then_fly_refuses_to_start_and_names_file_and_ke
     );
     assert!(err.contains("planner.a_max_mps2"), "key not named: {err}");
     assert!(!dir.join("never.mcap").exists(), "a log was created");
+}
+
+/// Given a flight in OFFBOARD, when a GCS switches PX4 to POSCTL (the pilot takes over), then
+/// the app ends the mission as taken over within a heartbeat or two, stops streaming, never asks
+/// for OFFBOARD again, and exits cleanly with its log finished.
+#[test]
+fn given_a_pilot_mode_switch_in_flight_then_the_app_stops_and_never_asks_for_offboard_again() {
+    let _g = one_at_a_time();
+    let dir = tmp_dir("takeover");
+    let params = params_for("moving", &dir);
+    let (app_port, gcs_port) = (free_udp_port(), free_udp_port());
+    let sim = Sim::start_with(
+        "moving",
+        0,
+        app_port,
+        None,
+        &["--gcs-local-port", &gcs_port.to_string(), "--gcs-port", "0"],
+    );
+    let log = dir.join("takeover.mcap");
+    let app = start_fly(
+        &params,
+        app_port,
+        "none",
+        &log,
+        60.0,
+        &dir.join("fly.stderr"),
+    );
+    sim.wait_event("\"armed\"", Duration::from_secs(20));
+    std::thread::sleep(Duration::from_secs(4));
+    // The pilot's GCS (system 255) asks PX4 for POSCTL on the GCS link.
+    let gcs = UdpSocket::bind("127.0.0.1:0").expect("gcs socket");
+    let mut buf = vec![];
+    let cmd = link::set_px4_mode(1, 3, 0, 0);
+    link::encode(&mut buf, 255, 0, &cmd).expect("encode");
+    gcs.send_to(&buf, ("127.0.0.1", gcs_port)).expect("send");
+    let t_switch = Instant::now();
+    sim.wait_event("POSCTL", Duration::from_secs(5));
+    let (st, report) = finish_fly(app, Duration::from_secs(20));
+    let took = t_switch.elapsed();
+    assert_clean_exit(st, "dynland fly");
+    assert_eq!(end_kind(&report), "taken_over", "report: {report}");
+    let reason = report["end"]["reason"].as_str().unwrap_or_default();
+    assert!(reason.contains("POSCTL"), "reason: {reason}");
+    // PX4 sends HEARTBEAT at 1 Hz: the app sees the switch with the next one.
+    assert!(took < Duration::from_secs(4), "took {took:?}");
+    assert_log_complete(&log);
+    // After the takeover nothing asks PX4 for OFFBOARD (the simulator logs every mode change).
+    let mut after = vec![];
+    while let Ok(l) = sim.events.recv_timeout(Duration::from_millis(1500)) {
+        after.push(l);
+    }
+    assert!(
+        !after
+            .iter()
+            .any(|l| l.contains("OFFBOARD") || l.contains("Offboard")),
+        "events after the takeover: {after:?}"
+    );
+    eprintln!("takeover: ended {took:?} after the switch ({reason})");
+}
+
+/// Given no camera (`--camera none`), when the app flies the moving scenario, then it takes off,
+/// follows the ground vehicle at the Search standoff on GPS alone and never goes to Landing (no
+/// descent to the deck without vision); at its time limit it hands back.
+#[test]
+fn given_no_camera_when_flying_then_it_follows_on_gps_and_never_lands() {
+    let _g = one_at_a_time();
+    let dir = tmp_dir("nocamera");
+    let params = params_for("moving", &dir);
+    let app_port = free_udp_port();
+    let sim = Sim::start("moving", 1, app_port, None);
+    let log = dir.join("nocamera.mcap");
+    let app = start_fly(
+        &params,
+        app_port,
+        "none",
+        &log,
+        25.0,
+        &dir.join("fly.stderr"),
+    );
+    let (st, report) = finish_fly(app, Duration::from_secs(60));
+    drop(sim);
+    assert_clean_exit(st, "dynland fly");
+    let transitions = report["transitions"].to_string();
+    assert!(
+        transitions.contains("stand_by -> search"),
+        "it took off and followed: {transitions}"
+    );
+    assert!(
+        !transitions.contains("-> landing") && !transitions.contains("-> end"),
+        "never lands without vision: {transitions}"
+    );
+    assert_eq!(end_kind(&report), "handed_back", "report: {report}");
+    assert!(
+        report["end"]["reason"]
+            .as_str()
+            .is_some_and(|r| r.contains("time limit")),
+        "report: {report}"
+    );
+    assert!(
+        report["gps_fixes"].as_u64().unwrap_or(0) > 20,
+        "report: {report}"
+    );
+    assert_eq!(report["vision_measurements"], 0);
+    assert_log_complete(&log);
+}
+
+/// Given the simulator's clock running at 0.7x the wall clock (as PX4 SITL in lockstep does),
+/// when the app flies the moving scenario, then no false "vehicle state stale" failsafe fires
+/// and it lands.
+#[test]
+fn given_a_slow_autopilot_clock_when_flying_then_no_false_stale_failsafe_and_it_lands() {
+    let _g = one_at_a_time();
+    let dir = tmp_dir("slowclock");
+    let params = params_for("moving", &dir);
+    let (app_port, cam_port) = (free_udp_port(), free_tcp_port());
+    let sim = Sim::start_with(
+        "moving",
+        0,
+        app_port,
+        Some(cam_port),
+        &["--no-gcs", "--speed", "0.7"],
+    );
+    let log = dir.join("slowclock.mcap");
+    let app = start_fly(
+        &params,
+        app_port,
+        &format!("sitl:127.0.0.1:{cam_port}"),
+        &log,
+        90.0,
+        &dir.join("fly.stderr"),
+    );
+    let (st, report) = finish_fly(app, Duration::from_secs(120));
+    let outcome = sim.outcome(Duration::from_secs(20));
+    assert_clean_exit(st, "dynland fly");
+    let transitions = report["transitions"].to_string();
+    assert!(!transitions.contains("stale"), "transitions: {transitions}");
+    assert_eq!(end_kind(&report), "landed", "report: {report}");
+    assert_eq!(outcome["outcome"], "landed", "simulator: {outcome}");
+    assert_log_complete(&log);
 }

@@ -58,6 +58,11 @@ pub enum FlyEnd {
         /// What PX4 answered.
         reason: String,
     },
+    /// The pilot or PX4 took the vehicle (a mode change or disarm the app did not ask for).
+    TakenOver {
+        /// What the autopilot did.
+        reason: String,
+    },
     /// The autopilot never appeared.
     NoAutopilot,
 }
@@ -70,6 +75,9 @@ impl From<&MissionEnd> for FlyEnd {
                 reason: reason.clone(),
             },
             MissionEnd::HandedBack { reason } => FlyEnd::HandedBack {
+                reason: reason.clone(),
+            },
+            MissionEnd::TakenOver { reason } => FlyEnd::TakenOver {
                 reason: reason.clone(),
             },
         }
@@ -130,8 +138,9 @@ struct Shell {
     t0: Instant,
     log: FlightLog,
     vision: Option<VisionWorker>,
-    /// The clock offset shared with the camera threads (f64 bits; NaN before sync).
-    shared_offset: Arc<AtomicU64>,
+    /// The clock model shared with the camera threads: offset and rate (f64 bits; NaN before
+    /// sync), t_autopilot = rate (t_local − offset).
+    shared_clock: Arc<[AtomicU64; 2]>,
     ap_sysid: u8,
     gv_sysid: u8,
 }
@@ -233,8 +242,9 @@ impl Shell {
             }
             let _ = self.log.write_record(t, &r);
         }
-        if let Some(o) = self.node.local_time_s(0.0) {
-            self.shared_offset.store(o.to_bits(), Ordering::Relaxed);
+        if let Some((o, r)) = self.node.clock_model() {
+            self.shared_clock[0].store(o.to_bits(), Ordering::Relaxed);
+            self.shared_clock[1].store(r.to_bits(), Ordering::Relaxed);
         }
         if let Some(w) = self.vision.as_ref() {
             for p in self.out.poses.drain(..) {
@@ -293,14 +303,19 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
         Some(open_link("ground vehicle", gv_url).await?)
     };
     let node = CompanionNode::new(&params, opts.variant, TimeBase::Estimated, true)?;
-    let shared_offset = Arc::new(AtomicU64::new(f64::NAN.to_bits()));
+    let shared_clock = Arc::new([
+        AtomicU64::new(f64::NAN.to_bits()),
+        AtomicU64::new(1f64.to_bits()),
+    ]);
     let t0 = Instant::now();
     let vision = if params.camera.source == "none" {
         None
     } else {
-        let off = shared_offset.clone();
+        let model = shared_clock.clone();
         let clock: crate::vision::source::Clock = Arc::new(move || {
-            t0.elapsed().as_secs_f64() - f64::from_bits(off.load(Ordering::Relaxed))
+            let o = f64::from_bits(model[0].load(Ordering::Relaxed));
+            let r = f64::from_bits(model[1].load(Ordering::Relaxed));
+            r * (t0.elapsed().as_secs_f64() - o)
         });
         let source = crate::vision::source::open(&params.camera, clock.clone()).map_err(|e| {
             AppError::Camera {
@@ -324,7 +339,7 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
         t0,
         log,
         vision,
-        shared_offset,
+        shared_clock,
         ap_sysid: params.app.autopilot_sysid,
         gv_sysid: params.app.ground_vehicle_sysid,
     };

@@ -8,7 +8,7 @@
 use super::autopilot::{AutopilotEvent, AutopilotState};
 use super::handshake::{
     px4_modes, AckResult, HandshakeCommand, HandshakePhase, OffboardHandshake, PX4_AUTO_SUB_LAND,
-    PX4_AUTO_SUB_LOITER, PX4_MAIN_MODE_AUTO,
+    PX4_AUTO_SUB_LOITER, PX4_MAIN_MODE_AUTO, PX4_MAIN_MODE_OFFBOARD,
 };
 use super::link;
 use crate::params::{AppParams, FailsafeAction, Params};
@@ -104,15 +104,22 @@ pub enum MissionEnd {
         /// Why.
         reason: String,
     },
+    /// The pilot or PX4 took the vehicle: a mode change or a disarm the app did not ask for.
+    /// The app stops streaming and never asks for OFFBOARD again.
+    TakenOver {
+        /// What the autopilot did (the mode it went to, or the disarm).
+        reason: String,
+    },
 }
 
 impl MissionEnd {
-    /// Its name in reports: `landed`, `handshake_failed`, `handed_back`.
+    /// Its name in reports: `landed`, `handshake_failed`, `handed_back`, `taken_over`.
     pub fn kind(&self) -> &'static str {
         match self {
             MissionEnd::Landed => "landed",
             MissionEnd::HandshakeFailed { .. } => "handshake_failed",
             MissionEnd::HandedBack { .. } => "handed_back",
+            MissionEnd::TakenOver { .. } => "taken_over",
         }
     }
 
@@ -120,9 +127,9 @@ impl MissionEnd {
     pub fn reason(&self) -> Option<&str> {
         match self {
             MissionEnd::Landed => None,
-            MissionEnd::HandshakeFailed { reason } | MissionEnd::HandedBack { reason } => {
-                Some(reason)
-            }
+            MissionEnd::HandshakeFailed { reason }
+            | MissionEnd::HandedBack { reason }
+            | MissionEnd::TakenOver { reason } => Some(reason),
         }
     }
 }
@@ -302,7 +309,9 @@ impl Mission {
                 step
             }
             MissionPhase::Flying => {
-                if hb_lost {
+                if let Some(step) = self.taken_over(ap, true) {
+                    step
+                } else if hb_lost {
                     let mut step = MissionStep::new(MissionSetpoint::None);
                     step.events
                         .extend(self.hand_back(t_s, "autopilot heartbeat lost".into()));
@@ -312,6 +321,11 @@ impl Mission {
                 }
             }
             MissionPhase::Ending { cut_s } => {
+                // A disarm is what End asks for; any other mode, while armed, is a takeover.
+                if let Some(step) = self.taken_over(ap, false) {
+                    return step;
+                }
+                let a = &self.app;
                 // Level out on reduced thrust for a moment (the attitude loop needs thrust to
                 // level the frame; a cut while tilted lands tilted), then idle.
                 let settling = t_s - cut_s < a.end_settle_s && !ap.landed_on_ground;
@@ -371,6 +385,57 @@ impl Mission {
             MissionPhase::Done => MissionStep::new(MissionSetpoint::None),
         }
     }
+}
+
+impl Mission {
+    /// In OFFBOARD under the app's control (confirmed by a HEARTBEAT when the flight started):
+    /// a HEARTBEAT showing another mode, or disarmed (when `disarm_is_takeover`), means the pilot
+    /// or PX4 took the vehicle. The mission ends there: no setpoint, no command, ever again.
+    fn taken_over(&mut self, ap: &AutopilotState, disarm_is_takeover: bool) -> Option<MissionStep> {
+        let (main, _) = px4_modes(ap.custom_mode);
+        let reason = if main != PX4_MAIN_MODE_OFFBOARD && (ap.armed || disarm_is_takeover) {
+            format!(
+                "PX4 left OFFBOARD for {} (not asked by the app)",
+                px4_mode_name(ap.custom_mode)
+            )
+        } else if !ap.armed && disarm_is_takeover {
+            "PX4 disarmed in flight (not asked by the app)".to_string()
+        } else {
+            return None;
+        };
+        let mut step = MissionStep::new(MissionSetpoint::None);
+        step.events.push((
+            "taken_over",
+            format!("{reason}: the pilot or the autopilot has the vehicle; setpoints stopped"),
+        ));
+        step.end = Some(MissionEnd::TakenOver { reason });
+        self.phase = MissionPhase::Done;
+        Some(step)
+    }
+}
+
+/// PX4's name of a HEARTBEAT `custom_mode` (main and sub mode), for the log.
+pub fn px4_mode_name(custom_mode: u32) -> String {
+    let (main, sub) = px4_modes(custom_mode);
+    let name = match (main, sub) {
+        (1, _) => "MANUAL",
+        (2, _) => "ALTCTL",
+        (3, _) => "POSCTL",
+        (4, 1) => "AUTO.READY",
+        (4, 2) => "AUTO.TAKEOFF",
+        (4, 3) => "AUTO.LOITER",
+        (4, 4) => "AUTO.MISSION",
+        (4, 5) => "AUTO.RTL",
+        (4, 6) => "AUTO.LAND",
+        (4, 8) => "AUTO.FOLLOW_TARGET",
+        (4, 9) => "AUTO.PRECLAND",
+        (4, _) => "AUTO",
+        (5, _) => "ACRO",
+        (6, _) => "OFFBOARD",
+        (7, _) => "STABILIZED",
+        _ => return format!("mode {main}.{sub}"),
+    };
+    name.to_string()
 }
 
 /// The level attitude at the yaw of `q_ned_frd` (body x projected on the horizontal).
@@ -548,5 +613,57 @@ mod tests {
         );
         // A second hand-back request is ignored
         assert_eq!(m.hand_back(t + 0.2, "again".into()), None);
+    }
+
+    #[test]
+    fn given_a_flight_when_the_pilot_switches_mode_then_the_mission_ends_as_taken_over() {
+        // Given a flight in OFFBOARD, armed
+        let p = params();
+        for (armed, mode, want) in [
+            (true, 3u32 << 16, "POSCTL"),
+            (true, (5u32 << 24) | (4 << 16), "AUTO.RTL"),
+            (false, 6u32 << 16, "disarmed"),
+        ] {
+            let mut m = Mission::new(&p);
+            let mut ap = AutopilotState::new(None);
+            heard(&mut ap, 0.0, true, 6 << 16);
+            m.phase = MissionPhase::Flying;
+            assert_eq!(m.update(0.1, 0.1, &ap, true).setpoint, MissionSetpoint::Fly);
+            // When a HEARTBEAT shows a mode (or a disarm) the app did not ask for
+            heard(&mut ap, 0.2, armed, mode);
+            let s = m.update(0.21, 0.21, &ap, true);
+            // Then it stops streaming, sends nothing, and ends as taken over, saying what PX4 did
+            assert_eq!(s.setpoint, MissionSetpoint::None);
+            assert_eq!(s.command, None);
+            assert!(
+                matches!(&s.end, Some(MissionEnd::TakenOver { reason }) if reason.contains(want)),
+                "{:?}",
+                s.end
+            );
+            assert_eq!(m.phase(), MissionPhase::Done);
+            // And never asks for anything again (no OFFBOARD, no hand-back)
+            heard(&mut ap, 1.0, true, 6 << 16);
+            let s = m.update(1.0, 1.0, &ap, true);
+            assert_eq!((s.setpoint, s.command), (MissionSetpoint::None, None));
+            assert_eq!(m.hand_back(1.1, "late".into()), None);
+        }
+    }
+
+    #[test]
+    fn given_end_when_px4_disarms_then_landed_but_a_mode_switch_is_a_takeover() {
+        let p = params();
+        let mut m = Mission::new(&p);
+        let mut ap = AutopilotState::new(None);
+        heard(&mut ap, 0.0, true, 6 << 16);
+        m.phase = MissionPhase::Flying;
+        m.end_flight(0.0);
+        // A pilot switch to POSCTL while still armed after End: taken over
+        heard(&mut ap, 0.1, true, 3 << 16);
+        let s = m.update(0.1, 0.1, &ap, true);
+        assert!(
+            matches!(s.end, Some(MissionEnd::TakenOver { .. })),
+            "{:?}",
+            s.end
+        );
     }
 }

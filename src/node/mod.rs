@@ -256,6 +256,15 @@ impl CompanionNode {
         }
     }
 
+    /// The time-base model, t_autopilot = rate (t_local − offset): `(offset_s, rate)`, once
+    /// known (for threads that stamp with the shell's clock, e.g. the camera's).
+    pub fn clock_model(&self) -> Option<(f64, f64)> {
+        match self.time_base {
+            TimeBase::Lockstep => Some((0.0, 1.0)),
+            TimeBase::Estimated => self.clock.offset_s().map(|o| (o, self.clock.rate())),
+        }
+    }
+
     /// Where the mission is.
     pub fn phase(&self) -> MissionPhase {
         self.mission.phase()

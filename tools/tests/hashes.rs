@@ -10,7 +10,8 @@ use std::path::Path;
 
 /// `scenario -> [(seed, hash)]` from the list measured on main 7743ff0.
 fn golden() -> BTreeMap<String, Vec<(u64, String)>> {
-    let text = std::fs::read_to_string("tests/data/setpoint_hashes_7743ff0.txt").expect("list");
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/setpoint_hashes_7743ff0.txt");
+    let text = std::fs::read_to_string(&path).expect("the hash list");
     let mut out: BTreeMap<String, Vec<(u64, String)>> = BTreeMap::new();
     for line in text
         .lines()

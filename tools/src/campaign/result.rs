@@ -17,6 +17,8 @@ pub enum RunOutcome {
     HandedBack,
     /// OFFBOARD or arming was refused.
     HandshakeFailed,
+    /// The pilot or the autopilot took the vehicle (a mode change the app did not ask for).
+    TakenOver,
     /// The run could not be set up or stepped (a configuration or simulator error).
     Error,
 }
@@ -30,6 +32,7 @@ impl RunOutcome {
             RunOutcome::Timeout => "timeout",
             RunOutcome::HandedBack => "handed_back",
             RunOutcome::HandshakeFailed => "handshake_failed",
+            RunOutcome::TakenOver => "taken_over",
             RunOutcome::Error => "error",
         }
     }

@@ -495,6 +495,9 @@ fn result(
             Some(MissionEnd::HandshakeFailed { reason }) => {
                 (RunOutcome::HandshakeFailed, Some(reason.clone()), None)
             }
+            Some(MissionEnd::TakenOver { reason }) => {
+                (RunOutcome::TakenOver, Some(reason.clone()), None)
+            }
         },
     };
     let landed = outcome == RunOutcome::Landed;
