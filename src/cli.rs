@@ -47,9 +47,13 @@ pub struct FlyArgs {
     /// Flight log (MCAP).
     #[arg(long, default_value = "out/flight.mcap")]
     pub log: PathBuf,
-    /// Hand back to the autopilot after this many seconds.
+    /// Hand back to the autopilot after this many seconds of flight (from the handshake on).
     #[arg(long, default_value_t = 300.0)]
     pub time_limit_s: f64,
+    /// Give up when the flight has not started after this many seconds (the autopilot never
+    /// appeared or never got ready); 0: wait until Ctrl-C.
+    #[arg(long, default_value_t = 0.0)]
+    pub wait_limit_s: f64,
     /// Print the report as one JSON object.
     #[arg(long)]
     pub json: bool,
@@ -64,6 +68,18 @@ fn runtime() -> Result<tokio::runtime::Runtime, String> {
 
 /// Runs `dynland fly`; `Ok(true)` when it landed.
 pub fn run_fly(a: FlyArgs) -> Result<bool, String> {
+    if !(a.time_limit_s.is_finite() && a.time_limit_s > 0.0) {
+        return Err(format!(
+            "--time-limit-s {} must be a positive number of seconds",
+            a.time_limit_s
+        ));
+    }
+    if !(a.wait_limit_s.is_finite() && a.wait_limit_s >= 0.0) {
+        return Err(format!(
+            "--wait-limit-s {} must be 0 (wait until Ctrl-C) or a positive number of seconds",
+            a.wait_limit_s
+        ));
+    }
     let mut p = crate::Params::load(&a.params).map_err(|e| e.to_string())?;
     if let Some(x) = a.autopilot {
         p.app.autopilot = x;
@@ -90,6 +106,7 @@ pub fn run_fly(a: FlyArgs) -> Result<bool, String> {
             log_path: a.log,
             variant,
             time_limit_s: a.time_limit_s,
+            wait_limit_s: (a.wait_limit_s > 0.0).then_some(a.wait_limit_s),
         }))
         .map_err(|e| e.to_string())?;
     if a.json {

@@ -867,3 +867,50 @@ fn given_a_slow_autopilot_clock_when_flying_then_no_false_stale_failsafe_and_it_
     assert_eq!(outcome["outcome"], "landed", "simulator: {outcome}");
     assert_log_complete(&log);
 }
+
+/// Given a simulated PX4 that refuses to arm for its first 6 s (its pre-arm checks, as PX4 SIH
+/// does for 3-5 s after start), when the app is started at once and flies the static scenario,
+/// then it waits for PX4 to be ready (saying so), arms without a refused attempt, and lands.
+#[test]
+fn given_px4_not_ready_yet_when_the_app_starts_then_it_waits_arms_once_ready_and_lands() {
+    let _g = one_at_a_time();
+    let dir = tmp_dir("early");
+    let params = params_for("static", &dir);
+    let (app_port, cam_port) = (free_udp_port(), free_tcp_port());
+    let sim = Sim::start_with(
+        "static",
+        0,
+        app_port,
+        Some(cam_port),
+        &["--no-gcs", "--ready-after-s", "6"],
+    );
+    let log = dir.join("early.mcap");
+    let app = start_fly(
+        &params,
+        app_port,
+        &format!("sitl:127.0.0.1:{cam_port}"),
+        &log,
+        40.0,
+        &dir.join("fly.stderr"),
+    );
+    let (st, report) = finish_fly(app, Duration::from_secs(60));
+    let outcome = sim.outcome(Duration::from_secs(20));
+    assert_clean_exit(st, "dynland fly");
+    assert_eq!(end_kind(&report), "landed", "report: {report}");
+    assert_eq!(outcome["outcome"], "landed", "simulator: {outcome}");
+    assert!(
+        report["mission_start_s"].as_f64().unwrap_or(0.0) > 6.0,
+        "armed only once PX4 was ready: {report}"
+    );
+    let ev = events(&log);
+    assert!(
+        ev.iter()
+            .any(|(k, m)| k == "handshake" && m.contains("not ready to arm yet")),
+        "it said it waits: {ev:?}"
+    );
+    assert!(
+        !ev.iter().any(|(_, m)| m.contains("TemporarilyRejected")),
+        "no arm attempt before PX4 was ready: {ev:?}"
+    );
+    assert_log_complete(&log);
+}

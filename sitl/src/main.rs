@@ -102,6 +102,10 @@ struct Cli {
     /// Offboard-loss timeout, s (COM_OF_LOSS_T).
     #[arg(long, default_value_t = 1.0)]
     offboard_loss_timeout_s: f64,
+    /// Boot time before PX4's pre-arm checks pass, simulated s: until then HEARTBEAT says
+    /// UNINIT and arming is TEMPORARILY_REJECTED (PX4 SIH: about 3-5 s; 0: ready at once).
+    #[arg(long, default_value_t = 3.0)]
+    ready_after_s: f64,
     /// Rate of LOCAL_POSITION_NED, ATTITUDE_QUATERNION and ATTITUDE, Hz.
     #[arg(long, default_value_t = 50.0)]
     telemetry_hz: f64,
@@ -197,6 +201,7 @@ fn run(cli: &Cli) -> Result<ExitCode, RunError> {
             LossAction::Land => OffboardLossAction::Land,
         },
         offboard_loss_timeout_s: cli.offboard_loss_timeout_s,
+        ready_after_s: cli.ready_after_s,
         ..Px4Config::default()
     };
     px4_cfg.rates.local_position_ned_hz = cli.telemetry_hz;

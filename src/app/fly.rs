@@ -17,7 +17,7 @@ use crate::log::records::Record;
 use crate::log::{FlightLog, LogError};
 use crate::node::link::{classify, LinkCounters, MavEncoder, Sender};
 use crate::node::mission::MissionEnd;
-use crate::node::{CompanionNode, NodeOutput, NodeStatus, StopRequest, TimeBase};
+use crate::node::{CompanionNode, NodeLimits, NodeOutput, NodeStatus, StopRequest, TimeBase};
 use crate::params::{ControllerVariant, Params};
 use crate::vision::worker::{VisionEvent, VisionWorker};
 use crate::vision::PlatformPrior;
@@ -38,8 +38,10 @@ pub struct FlyOptions {
     pub log_path: PathBuf,
     /// Controller variant (params default unless overridden).
     pub variant: ControllerVariant,
-    /// Give up (hand back) after this long, s of wall time.
+    /// Hand back after this long in flight, s of wall time (the wait does not count).
     pub time_limit_s: f64,
+    /// Give up when the flight has not started this long after the start, s (None: wait).
+    pub wait_limit_s: Option<f64>,
 }
 
 /// How the flight ended.
@@ -302,7 +304,11 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
     } else {
         Some(open_link("ground vehicle", gv_url).await?)
     };
-    let node = CompanionNode::new(&params, opts.variant, TimeBase::Estimated, true)?;
+    let mut node = CompanionNode::new(&params, opts.variant, TimeBase::Estimated, true)?;
+    node.set_limits(NodeLimits {
+        wait_s: opts.wait_limit_s,
+        flight_s: Some(opts.time_limit_s),
+    });
     let shared_clock = Arc::new([
         AtomicU64::new(f64::NAN.to_bits()),
         AtomicU64::new(1f64.to_bits()),
@@ -350,8 +356,6 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
     let mut msgs = Vec::with_capacity(64);
     let mut gv_msgs = Vec::with_capacity(16);
     let mut gv_counters = LinkCounters::default();
-    let deadline = tokio::time::sleep(Duration::from_secs_f64(opts.time_limit_s));
-    tokio::pin!(deadline);
     let mut sigterm = signal_term();
     while !sh.node.is_done() {
         tokio::select! {
@@ -371,10 +375,6 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
             }
             _ = tick.tick() => sh.tick(),
             _ = log_flush.tick() => { let _ = sh.log.flush(); }
-            _ = &mut deadline => {
-                sh.stop(StopRequest::TimeLimit(opts.time_limit_s));
-                deadline.as_mut().reset(tokio::time::Instant::now() + Duration::from_secs(5));
-            }
             _ = tokio::signal::ctrl_c() => sh.stop(StopRequest::Interrupt),
             _ = sigterm.recv() => sh.stop(StopRequest::Terminate),
         }

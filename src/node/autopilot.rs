@@ -56,6 +56,12 @@ pub struct AutopilotState {
     pub armed: bool,
     /// HEARTBEAT's custom mode (PX4 main and sub mode).
     pub custom_mode: u32,
+    /// HEARTBEAT's system status (PX4: BOOT or UNINIT while starting, STANDBY when it could
+    /// arm, ACTIVE when armed, CRITICAL or EMERGENCY in a failsafe).
+    pub system_status: c::MavState,
+    /// SYS_STATUS's pre-arm check health, when the autopilot reports the check (None: not
+    /// reported, or no SYS_STATUS yet).
+    pub prearm_ok: Option<bool>,
     /// EXTENDED_SYS_STATE: PX4's land detector says on the ground (assumed until it says
     /// otherwise: the vehicle starts on the ground).
     pub landed_on_ground: bool,
@@ -103,6 +109,8 @@ impl AutopilotState {
         Self {
             armed: false,
             custom_mode: 0,
+            system_status: c::MavState::MAV_STATE_UNINIT,
+            prearm_ok: None,
             landed_on_ground: true,
             last_heartbeat_s: None,
             frame,
@@ -126,6 +134,24 @@ impl AutopilotState {
         due
     }
 
+    /// Whether PX4 says it can arm: its HEARTBEAT status is STANDBY (or ACTIVE: armed already)
+    /// and its pre-arm checks pass where SYS_STATUS reports them. While PX4 boots (BOOT, UNINIT)
+    /// or a check fails, an arm request would be TEMPORARILY_REJECTED.
+    pub fn ready_to_arm(&self) -> bool {
+        matches!(
+            self.system_status,
+            c::MavState::MAV_STATE_STANDBY | c::MavState::MAV_STATE_ACTIVE
+        ) && self.prearm_ok != Some(false)
+    }
+
+    /// What PX4 still lacks before it can arm, for the log.
+    pub fn not_ready_reason(&self) -> String {
+        match (self.system_status, self.prearm_ok) {
+            (_, Some(false)) => "its pre-arm checks fail (SYS_STATUS)".into(),
+            (st, _) => format!("its system status is {st:?}"),
+        }
+    }
+
     /// Whether the last HEARTBEAT is older than `timeout_s` at shell time `t_s` (or never came).
     pub fn heartbeat_lost(&self, t_s: f64, timeout_s: f64) -> bool {
         self.last_heartbeat_s.is_none_or(|t| t_s - t > timeout_s)
@@ -140,6 +166,7 @@ impl AutopilotState {
                     .base_mode
                     .contains(c::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
                 self.custom_mode = h.custom_mode;
+                self.system_status = h.system_status;
                 Some(AutopilotEvent::Heartbeat)
             }
             MavMessage::LOCAL_POSITION_NED(p) => Some(AutopilotEvent::LocalPosition {
@@ -150,6 +177,14 @@ impl AutopilotState {
                 t_s: f64::from(a.time_boot_ms) * 1e-3,
                 pose: self.vehicle.on_attitude(a),
             }),
+            MavMessage::SYS_STATUS(s) => {
+                let bit = c::MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK;
+                self.prearm_ok = s
+                    .onboard_control_sensors_present
+                    .contains(bit)
+                    .then(|| s.onboard_control_sensors_health.contains(bit));
+                None
+            }
             MavMessage::EXTENDED_SYS_STATE(s) => {
                 self.landed_on_ground =
                     s.landed_state == c::MavLandedState::MAV_LANDED_STATE_ON_GROUND;

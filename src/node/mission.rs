@@ -169,6 +169,10 @@ pub struct Mission {
     handshake: OffboardHandshake,
     phase: MissionPhase,
     hand_back_reason: Option<String>,
+    /// The "not ready yet" line was logged.
+    waiting_said: bool,
+    /// Shell time the flight started (the handshake completed), s.
+    flight_start_s: Option<f64>,
 }
 
 impl Mission {
@@ -185,12 +189,19 @@ impl Mission {
             ),
             phase: MissionPhase::WaitAutopilot,
             hand_back_reason: None,
+            waiting_said: false,
+            flight_start_s: None,
         }
     }
 
     /// Where the mission is.
     pub fn phase(&self) -> MissionPhase {
         self.phase
+    }
+
+    /// Shell time the flight started (the handshake completed), s.
+    pub fn flight_start_s(&self) -> Option<f64> {
+        self.flight_start_s
     }
 
     /// Feeds an autopilot event (`ap_now_s`: autopilot time) to the handshake; a disarm
@@ -274,9 +285,20 @@ impl Mission {
             MissionPhase::WaitAutopilot => {
                 let mut step = MissionStep::new(MissionSetpoint::None);
                 if ap.vehicle.has_position() && !hb_lost && link_ready {
-                    self.phase = MissionPhase::Handshake;
-                    step.events
-                        .push(("handshake", "autopilot seen; streaming setpoints".into()));
+                    if ap.ready_to_arm() {
+                        self.phase = MissionPhase::Handshake;
+                        step.events
+                            .push(("handshake", "autopilot ready; streaming setpoints".into()));
+                    } else if !self.waiting_said {
+                        self.waiting_said = true;
+                        step.events.push((
+                            "handshake",
+                            format!(
+                                "autopilot seen, not ready to arm yet: {}; waiting",
+                                ap.not_ready_reason()
+                            ),
+                        ));
+                    }
                 }
                 step
             }
@@ -289,6 +311,7 @@ impl Mission {
                 match self.handshake.phase() {
                     HandshakePhase::Done => {
                         self.phase = MissionPhase::Flying;
+                        self.flight_start_s = Some(t_s);
                         step.flight_started = true;
                         step.events.push(("handshake", "armed in OFFBOARD".into()));
                     }
@@ -512,6 +535,11 @@ mod tests {
                 } else {
                     c::MavModeFlag::empty()
                 },
+                system_status: if armed {
+                    c::MavState::MAV_STATE_ACTIVE
+                } else {
+                    c::MavState::MAV_STATE_STANDBY
+                },
                 ..Default::default()
             }),
         );
@@ -665,5 +693,55 @@ mod tests {
             "{:?}",
             s.end
         );
+    }
+
+    #[test]
+    fn given_px4_still_booting_when_heard_then_the_handshake_waits_until_it_is_ready() {
+        // Given PX4 heard with a position but still booting (system status UNINIT)
+        let p = params();
+        let mut m = Mission::new(&p);
+        let mut ap = AutopilotState::new(None);
+        ap.on_message(
+            0.0,
+            &MavMessage::HEARTBEAT(c::HEARTBEAT_DATA {
+                system_status: c::MavState::MAV_STATE_UNINIT,
+                ..Default::default()
+            }),
+        );
+        ap.on_message(
+            0.0,
+            &MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA::default()),
+        );
+        // Then it waits, says why once, and streams nothing
+        let s = m.update(0.1, 0.1, &ap, true);
+        assert_eq!(m.phase(), MissionPhase::WaitAutopilot);
+        assert_eq!(s.setpoint, MissionSetpoint::None);
+        assert!(s.events[0].1.contains("MAV_STATE_UNINIT"), "{:?}", s.events);
+        assert!(m.update(0.2, 0.2, &ap, true).events.is_empty(), "said once");
+        // A failing pre-arm check (SYS_STATUS) keeps it waiting even in STANDBY
+        let prearm = c::MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK;
+        ap.system_status = c::MavState::MAV_STATE_STANDBY;
+        ap.on_message(
+            0.3,
+            &MavMessage::SYS_STATUS(c::SYS_STATUS_DATA {
+                onboard_control_sensors_present: prearm,
+                ..Default::default()
+            }),
+        );
+        assert_eq!(ap.prearm_ok, Some(false));
+        m.update(0.3, 0.3, &ap, true);
+        assert_eq!(m.phase(), MissionPhase::WaitAutopilot);
+        // When the checks pass, the handshake starts
+        ap.on_message(
+            0.4,
+            &MavMessage::SYS_STATUS(c::SYS_STATUS_DATA {
+                onboard_control_sensors_present: prearm,
+                onboard_control_sensors_health: prearm,
+                ..Default::default()
+            }),
+        );
+        let s = m.update(0.4, 0.4, &ap, true);
+        assert_eq!(m.phase(), MissionPhase::Handshake);
+        assert!(s.events[0].1.contains("ready"), "{:?}", s.events);
     }
 }

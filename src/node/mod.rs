@@ -38,6 +38,7 @@ use crate::planning::Objective;
 use crate::vision::{PoseHistory, VehiclePose};
 use autopilot::{origin_requests, AutopilotEvent, AutopilotState};
 use clock::AutopilotClock;
+use handshake::AckResult;
 use link::{classify, Sender};
 use mavlink::dialects::common::MavMessage;
 use mavlink::MavHeader;
@@ -58,6 +59,17 @@ pub enum TimeBase {
     Estimated,
 }
 
+/// How long the node waits and flies (shell seconds; `None`: no limit).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct NodeLimits {
+    /// Give up when the flight has not started this long after the first tick (the autopilot
+    /// never appeared, never got ready, or refused OFFBOARD): stop, nothing to hand back.
+    pub wait_s: Option<f64>,
+    /// Hand the vehicle back this long after the flight started (the handshake completed): the
+    /// wait for the autopilot does not count.
+    pub flight_s: Option<f64>,
+}
+
 /// Why the shell asks the node to stop.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum StopRequest {
@@ -65,7 +77,7 @@ pub enum StopRequest {
     Interrupt,
     /// SIGTERM.
     Terminate,
-    /// The shell's time limit, in s.
+    /// A limit of the shell's own, in s.
     TimeLimit(f64),
 }
 
@@ -180,6 +192,9 @@ pub struct CompanionNode {
     /// The last attitude commanded in flight (the settle attitude after End leans from it).
     last_attitude_cmd: Option<UnitQuaternion<f64>>,
     next_heartbeat_s: Option<f64>,
+    limits: NodeLimits,
+    /// Shell time of the first tick, s.
+    first_tick_s: Option<f64>,
     /// Build log records (off in campaigns: nothing reads them).
     records: bool,
     status: NodeStatus,
@@ -220,10 +235,17 @@ impl CompanionNode {
             pending: Vec::with_capacity(64),
             last_attitude_cmd: None,
             next_heartbeat_s: None,
+            limits: NodeLimits::default(),
+            first_tick_s: None,
             records,
             status: NodeStatus::default(),
             params: params.clone(),
         })
+    }
+
+    /// Sets the wait and flight limits (none by default).
+    pub fn set_limits(&mut self, limits: NodeLimits) {
+        self.limits = limits;
     }
 
     /// Back to the state of [`CompanionNode::new`].
@@ -236,6 +258,7 @@ impl CompanionNode {
         self.pending.clear();
         self.last_attitude_cmd = None;
         self.next_heartbeat_s = None;
+        self.first_tick_s = None;
         self.status = NodeStatus::default();
     }
 
@@ -359,11 +382,24 @@ impl CompanionNode {
                 }
             }
             AutopilotEvent::Ack {
-                command, result, ..
+                command,
+                result,
+                handshake,
             } => {
                 let now = self.ap_now(local_s);
                 if self.records {
                     self.event(now, "command_ack", format!("{command:?}: {result:?}"), out);
+                }
+                if let (Some(cmd), AckResult::TemporarilyRejected, MissionPhase::Handshake) =
+                    (handshake, result, self.mission.phase())
+                {
+                    let a = &self.params.app;
+                    let text = format!(
+                        "PX4 temporarily rejected {cmd:?} (not ready yet): retrying every {} s, \
+                         up to {} attempts",
+                        a.command_ack_timeout_s, a.command_max_attempts
+                    );
+                    self.event(now, "handshake", text, out);
                 }
             }
             AutopilotEvent::Origin { from, origin } => {
@@ -461,6 +497,7 @@ impl CompanionNode {
     /// the flight core when flying, our 1 Hz HEARTBEAT.
     pub fn tick(&mut self, local_s: f64, out: &mut NodeOutput) {
         out.tick = None;
+        self.check_limits(local_s, out);
         let Some(now) = self.autopilot_time_s(local_s) else {
             self.heartbeat(local_s, out);
             return;
@@ -503,6 +540,30 @@ impl CompanionNode {
             self.status.end = Some(end);
         }
         self.heartbeat(local_s, out);
+    }
+
+    /// The wait and flight limits ([`NodeLimits`]).
+    fn check_limits(&mut self, local_s: f64, out: &mut NodeOutput) {
+        let first = *self.first_tick_s.get_or_insert(local_s);
+        let now = self.ap_now(local_s);
+        match self.mission.phase() {
+            MissionPhase::WaitAutopilot | MissionPhase::Handshake => {
+                if let Some(w) = self.limits.wait_s.filter(|w| local_s - first > *w) {
+                    let text = format!("no flight within the wait limit of {w} s: stopping");
+                    self.event(now, "wait_limit", text, out);
+                    self.mission.stop();
+                }
+            }
+            MissionPhase::Flying | MissionPhase::Ending { .. } => {
+                let flown = self.mission.flight_start_s().map(|t0| local_s - t0);
+                if let (Some(l), Some(f)) = (self.limits.flight_s, flown) {
+                    if f > l {
+                        self.hand_back(local_s, format!("time limit {l} s of flight"), out);
+                    }
+                }
+            }
+            _ => {}
+        }
     }
 
     /// Our HEARTBEAT once a second (shell time), from the first tick on.
@@ -848,5 +909,25 @@ mod tests {
         out.clear();
         n.tick(0.6, &mut out);
         assert_eq!(setpoints(&out), 0);
+    }
+
+    #[test]
+    fn given_limits_then_the_wait_stops_and_the_flight_time_counts_from_the_handshake() {
+        // Given a wait limit of 2 s and nobody answering
+        let mut n = node(TimeBase::Lockstep);
+        n.set_limits(NodeLimits {
+            wait_s: Some(2.0),
+            flight_s: Some(5.0),
+        });
+        let mut out = NodeOutput::default();
+        for k in 0..=150 {
+            n.tick(f64::from(k) * 0.02, &mut out);
+        }
+        // Then it has stopped after 2 s, saying so
+        assert!(n.is_done());
+        assert!(out
+            .records
+            .iter()
+            .any(|(_, r)| matches!(r, Record::Event(e) if e.kind == "wait_limit")));
     }
 }

@@ -53,6 +53,8 @@ class Sitl:
             "--offboard-local-port", "0",
             "--no-gcs",
             "--camera-port", "0",
+            # Ready to arm at once: these tests check the offboard stream, not the boot checks.
+            "--ready-after-s", "0",
             *extra_args,
         ]
         self.proc = subprocess.Popen(

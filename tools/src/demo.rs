@@ -251,6 +251,7 @@ pub async fn run(opts: DemoOptions) -> Result<DemoOutcome, DemoError> {
         log_path: log_path.clone(),
         variant,
         time_limit_s: opts.time_limit_s,
+        wait_limit_s: Some(opts.time_limit_s),
     })
     .await?;
     // The simulator ends by itself once the outcome is known (landed, crashed, timeout).

@@ -162,6 +162,10 @@ pub struct Px4Config {
     pub disarm_preflight_s: f64,
     /// The mode after boot.
     pub initial_mode: Px4Mode,
+    /// Boot time before the pre-arm checks pass, s: until then HEARTBEAT says UNINIT, SYS_STATUS
+    /// reports the pre-arm check failing and arming is TEMPORARILY_REJECTED (PX4 SIH here: about
+    /// 3-5 s after start; 0: ready at once).
+    pub ready_after_s: f64,
     /// Telemetry rates.
     pub rates: StreamRates,
     /// Position controller gains and limits.
@@ -185,6 +189,7 @@ impl Default for Px4Config {
             disarm_land_s: 2.0,
             disarm_preflight_s: 10.0,
             initial_mode: Px4Mode::AutoLoiter,
+            ready_after_s: 0.0,
             rates: StreamRates::default(),
             position_control: PositionControlParams::default(),
         }
@@ -205,6 +210,8 @@ impl Px4Config {
         check("hover_thrust_norm", h, h > 0.0 && h < 1.0, "in (0, 1)")?;
         let v = self.offboard_loss_timeout_s;
         check("offboard_loss_timeout_s", v, v > 0.0, "> 0")?;
+        let v = self.ready_after_s;
+        check("ready_after_s", v, v >= 0.0, ">= 0")?;
         let v = self.offboard_max_gap_s;
         check("offboard_max_gap_s", v, v > 0.0, "> 0")?;
         let v = self.offboard_available_after_s;
@@ -794,6 +801,13 @@ impl Px4Emulator {
         if self.armed {
             return MavResult::MAV_RESULT_ACCEPTED;
         }
+        if !force && !self.ready(now_s) {
+            self.statustext(
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                "Arming denied: Resolve system health failures first",
+            );
+            return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
+        }
         if !force {
             if self.mode == Px4Mode::Offboard && !self.offboard_available(now_s) {
                 self.statustext(
@@ -1125,6 +1139,11 @@ impl Px4Emulator {
         f
     }
 
+    /// Whether the pre-arm checks pass at `now_s` (booted for `ready_after_s`).
+    pub fn ready(&self, now_s: f64) -> bool {
+        now_s + 1e-9 >= self.cfg.ready_after_s
+    }
+
     /// The HEARTBEAT the autopilot sends now.
     pub fn heartbeat(&self) -> Outgoing {
         (
@@ -1136,8 +1155,10 @@ impl Px4Emulator {
                 base_mode: self.base_mode(),
                 system_status: if self.armed {
                     MavState::MAV_STATE_ACTIVE
-                } else {
+                } else if self.ready(self.last_now_s) {
                     MavState::MAV_STATE_STANDBY
+                } else {
+                    MavState::MAV_STATE_UNINIT
                 },
                 mavlink_version: 3,
             }),
@@ -1188,10 +1209,15 @@ impl Px4Emulator {
                     | S::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
                     | S::MAV_SYS_STATUS_AHRS
                     | S::MAV_SYS_STATUS_PREARM_CHECK;
+                let health = if self.ready(self.last_now_s) {
+                    sensors
+                } else {
+                    sensors - S::MAV_SYS_STATUS_PREARM_CHECK
+                };
                 MavMessage::SYS_STATUS(c::SYS_STATUS_DATA {
                     onboard_control_sensors_present: sensors,
                     onboard_control_sensors_enabled: sensors,
-                    onboard_control_sensors_health: sensors,
+                    onboard_control_sensors_health: health,
                     load: 200,
                     voltage_battery: 16_200,
                     current_battery: -1,
