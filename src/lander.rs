@@ -14,6 +14,7 @@
 //! 4. sample the plan at `now` and run the BLSC, which gives the attitude + thrust setpoint;
 //! 5. End: motors off; Failsafe: hand the vehicle back to the autopilot.
 
+use crate::control::blsc::Adapt;
 use crate::control::{AttitudeSetpoint, Blsc, BlscInput, BlscOutput, ControlError, Reference};
 use crate::estimation::{
     EkfError, MeasurementSource, PlatformEkf, PlatformEstimate, PlatformMeasurement, UpdateOutcome,
@@ -113,6 +114,9 @@ pub enum LanderError {
     #[error(transparent)]
     Fsm(#[from] FsmError),
 }
+
+/// Height above the start point from which the vertical estimate adapts, m.
+pub const ADAPT_MIN_HEIGHT_M: f64 = 0.3;
 
 /// The flight core block.
 pub struct Lander {
@@ -215,6 +219,16 @@ impl Lander {
     /// Exposure time of the first accepted vision measurement, s.
     pub fn first_detection_s(&self) -> Option<f64> {
         self.first_detection_s
+    }
+
+    /// Takes the autopilot's hover thrust (PX4's MPC_THR_HOVER) for the controller's b̂.
+    pub fn set_hover_thrust(&mut self, hover_thrust_norm: f64) {
+        self.blsc.set_hover_thrust(hover_thrust_norm);
+    }
+
+    /// The hover thrust the controller flies with now (b̂ and the vertical estimate), normalised.
+    pub fn hover_thrust_est_norm(&self) -> f64 {
+        self.blsc.hover_thrust_est_norm()
     }
 
     /// The home (take-off) point, once known.
@@ -398,6 +412,19 @@ impl Lander {
             (FlightState::Landing, Some(pf)) => self.touchdown_tilt_limit(&v, pf),
             _ => None,
         };
+        // The vertical estimate adapts both ways in free flight, clear of the start point; below
+        // that, in Stand By, only towards more thrust (a vehicle that cannot lift off). On the
+        // deck, at End and in a failsafe it is frozen.
+        let clear = self
+            .home_ned_m
+            .is_some_and(|h| h.z - v.p_ned_m.z > ADAPT_MIN_HEIGHT_M);
+        let adapt = match fsm_out.state {
+            FlightState::StandBy | FlightState::Search | FlightState::Landing if clear => {
+                Adapt::Full
+            }
+            FlightState::StandBy => Adapt::MoreThrustOnly,
+            _ => Adapt::Off,
+        };
         let control = self.blsc.update(
             now_s,
             &BlscInput {
@@ -407,6 +434,7 @@ impl Lander {
                 platform: platform.map(|e| e.state),
                 yaw_sp_rad: yaw,
                 max_tilt_rad,
+                adapt,
             },
         );
         out.command = LanderCommand::Setpoint(control.setpoint);

@@ -193,6 +193,11 @@ pub struct ControlParams {
     pub eta_z_mps2: f64,
     /// Cap on the switching gain K, m/s² (keeps the command inside the actuator limits).
     pub k_max_mps2: f64,
+    /// Vertical adaptation gain γ: the estimate d̂ of an unmodelled constant vertical
+    /// acceleration (a hover-thrust mismatch, battery sag) follows ḋ̂ = γ s_z, 1/s (0: off).
+    pub hover_adapt_gain_per_s: f64,
+    /// Bound on |d̂|, m/s² (3 covers a hover thrust 30 % off).
+    pub hover_adapt_max_mps2: f64,
     /// Landing, near the deck: tilt limit that replaces `vehicle.max_tilt_deg` (file key
     /// `touchdown_max_tilt_deg`): the feet must meet the deck nearly level.
     #[serde(rename = "touchdown_max_tilt_deg", deserialize_with = "deg_to_rad")]
@@ -761,6 +766,12 @@ impl Params {
         pos("control.eta_xy_mps2", c.eta_xy_mps2, 20.0)?;
         pos("control.eta_z_mps2", c.eta_z_mps2, 20.0)?;
         pos("control.k_max_mps2", c.k_max_mps2, 50.0)?;
+        nonneg(
+            "control.hover_adapt_gain_per_s",
+            c.hover_adapt_gain_per_s,
+            20.0,
+        )?;
+        nonneg("control.hover_adapt_max_mps2", c.hover_adapt_max_mps2, 9.0)?;
         check_range(
             "control.touchdown_max_tilt_deg",
             c.touchdown_max_tilt_rad.to_degrees(),

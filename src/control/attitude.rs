@@ -49,6 +49,18 @@ impl AttitudeMapper {
         }
     }
 
+    /// Takes a measured hover thrust (e.g. PX4's MPC_THR_HOVER): b̂ = g / `hover_thrust_norm`.
+    pub fn set_hover_thrust(&mut self, hover_thrust_norm: f64) {
+        if hover_thrust_norm > 0.0 && hover_thrust_norm.is_finite() {
+            self.b_hat_mps2 = GRAVITY_MPS2 / hover_thrust_norm;
+        }
+    }
+
+    /// The hover thrust b̂ stands for, g / b̂.
+    pub fn hover_thrust_norm(&self) -> f64 {
+        GRAVITY_MPS2 / self.b_hat_mps2
+    }
+
     /// b̂: specific force per unit of normalised thrust, m/s².
     pub fn b_hat_mps2(&self) -> f64 {
         self.b_hat_mps2

@@ -52,6 +52,20 @@ pub struct BlscInput {
     pub yaw_sp_rad: f64,
     /// A tilt limit tighter than the vehicle's for this tick (touchdown), rad.
     pub max_tilt_rad: Option<f64>,
+    /// How the vertical disturbance estimate may adapt this tick.
+    pub adapt: Adapt,
+}
+
+/// When the vertical disturbance estimate d̂ adapts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Adapt {
+    /// Frozen (on the ground before the take-off, End, failsafe).
+    Off,
+    /// Both ways (in free flight).
+    Full,
+    /// Only towards more thrust (taking off: a vehicle held on the ground by too little thrust
+    /// lifts off; one with too much leaves the ground anyway and adapts in the air).
+    MoreThrustOnly,
 }
 
 /// Controller output for one tick.
@@ -78,6 +92,10 @@ pub struct BlscStatus {
     pub turbulent: bool,
     /// Ticks run.
     pub ticks: u64,
+    /// The vertical disturbance estimate d̂ (NED, + down), m/s².
+    pub d_hat_z_mps2: f64,
+    /// The hover thrust the controller flies with, b̂'s plus d̂: h (1 + d̂ / g).
+    pub hover_thrust_est_norm: f64,
     /// Ticks with |s| outside the boundary layer on some axis.
     pub outside_layer_ticks: u64,
     /// Ticks where the tilt or thrust limits cut the command.
@@ -115,6 +133,10 @@ pub struct Blsc {
     c_tilde: f64,
     wind: WindModel,
     mapper: AttitudeMapper,
+    adapt_gain: f64,
+    adapt_max: f64,
+    d_hat_z: f64,
+    last_now_s: Option<f64>,
     status: BlscStatus,
 }
 
@@ -155,6 +177,10 @@ impl Blsc {
             c_tilde: params.vehicle.drag_coeff_err_bound_per_m,
             wind: WindModel::new(&params.wind),
             mapper: AttitudeMapper::new(&params.vehicle),
+            adapt_gain: c.hover_adapt_gain_per_s,
+            adapt_max: c.hover_adapt_max_mps2,
+            d_hat_z: 0.0,
+            last_now_s: None,
             status: BlscStatus {
                 turbulent: variant == ControllerVariant::Turbulent,
                 ..BlscStatus::default()
@@ -187,8 +213,20 @@ impl Blsc {
         self.status
     }
 
-    /// Clears the counters.
+    /// Takes a measured hover thrust (PX4's MPC_THR_HOVER) for b̂.
+    pub fn set_hover_thrust(&mut self, hover_thrust_norm: f64) {
+        self.mapper.set_hover_thrust(hover_thrust_norm);
+    }
+
+    /// The hover thrust the controller flies with now (b̂ corrected by d̂), normalised.
+    pub fn hover_thrust_est_norm(&self) -> f64 {
+        self.mapper.hover_thrust_norm() * (1.0 + self.d_hat_z / GRAVITY_MPS2)
+    }
+
+    /// Clears the counters and the vertical estimate.
     pub fn reset(&mut self) {
+        self.d_hat_z = 0.0;
+        self.last_now_s = None;
         self.status = BlscStatus {
             turbulent: self.variant == ControllerVariant::Turbulent,
             ..BlscStatus::default()
@@ -210,8 +248,10 @@ impl Blsc {
         (f_hat, plus.sup(&minus))
     }
 
-    /// One control tick. `now_s` is accepted for the uniform block shape; the law is static.
-    pub fn update(&mut self, _now_s: f64, input: &BlscInput) -> BlscOutput {
+    /// One control tick at `now_s`. The law is static but for the vertical estimate d̂:
+    /// a_z gets −d̂, and while `input.adapt`, ḋ̂ = γ s_z (the adaptive sliding law: with
+    /// V = ½ s² + ½ γ⁻¹ (Δ − d̂)², V̇ = −K s sat(s/Φ) ≤ 0 for a constant Δ), bounded to ±d̂_max.
+    pub fn update(&mut self, now_s: f64, input: &BlscInput) -> BlscOutput {
         let r = &input.reference;
         let e_p = input.p_ned_m - r.p_ned_m;
         let e_v = input.v_ned_mps - r.v_ned_mps;
@@ -234,7 +274,21 @@ impl Blsc {
         let (f_hat, f_bar) = self.drag_and_bound(&v_air, wind.sigma_mps, &wind.u_w_ned);
         let k = (f_bar + self.eta).map(|x| x.min(self.k_max));
         let sat = s.component_div(&self.phi).map(|x| x.clamp(-1.0, 1.0));
-        let a_cmd = r.a_ned_mps2 - self.lambda.component_mul(&e_v) - f_hat - k.component_mul(&sat);
+        let dt = self.last_now_s.map_or(0.0, |t| (now_s - t).clamp(0.0, 0.1));
+        self.last_now_s = Some(now_s);
+        let adapt = match input.adapt {
+            Adapt::Off => false,
+            Adapt::Full => true,
+            // s_z > 0: below the reference, d̂ grows, the thrust with it.
+            Adapt::MoreThrustOnly => s.z > 0.0,
+        };
+        if adapt && self.adapt_gain > 0.0 {
+            self.d_hat_z =
+                (self.d_hat_z + self.adapt_gain * s.z * dt).clamp(-self.adapt_max, self.adapt_max);
+        }
+        let mut a_cmd =
+            r.a_ned_mps2 - self.lambda.component_mul(&e_v) - f_hat - k.component_mul(&sat);
+        a_cmd.z -= self.d_hat_z;
         let f_thrust = a_cmd - Vector3::new(0.0, 0.0, GRAVITY_MPS2);
         let setpoint = self
             .mapper
@@ -247,6 +301,8 @@ impl Blsc {
             self.status.saturated_ticks += 1;
         }
         self.status.s_ned_mps = s.into();
+        self.status.d_hat_z_mps2 = self.d_hat_z;
+        self.status.hover_thrust_est_norm = self.hover_thrust_est_norm();
         self.status.k_ned_mps2 = k.into();
         BlscOutput {
             setpoint,
@@ -291,6 +347,7 @@ mod tests {
                 reference: hold(Vector3::new(0.0, 0.0, -1.0)),
                 platform: None,
                 max_tilt_rad: None,
+                adapt: Adapt::Off,
                 yaw_sp_rad: 0.0,
             },
         );
@@ -312,6 +369,7 @@ mod tests {
                 reference: hold(Vector3::new(0.0, 0.0, -1.0)),
                 platform: None,
                 max_tilt_rad: None,
+                adapt: Adapt::Off,
                 yaw_sp_rad: 0.0,
             },
         );
@@ -345,6 +403,7 @@ mod tests {
             platform: Some(pf),
             yaw_sp_rad: 0.0,
             max_tilt_rad: None,
+            adapt: Adapt::Off,
         };
         let a = turb.update(0.0, &input);
         let b = std_.update(0.0, &input);
@@ -419,6 +478,7 @@ mod tests {
                     reference: reference(t),
                     platform: Some(pf),
                     max_tilt_rad: None,
+                    adapt: Adapt::Off,
                     yaw_sp_rad: 0.0,
                 },
             );
@@ -477,5 +537,107 @@ mod tests {
             err_s > 2.0 * err_t,
             "errors: standard {err_s}, turbulent {err_t}"
         );
+    }
+
+    /// Vertical point mass at 100 Hz: the true thrust gives `scale(t) * g / h_params` per unit of
+    /// normalised thrust (scale > 1: the vehicle hovers on less thrust than the params say).
+    /// Returns the largest |height error| over the last 5 of `t_end_s` seconds and d̂ at the end.
+    fn hold_with_thrust_error(
+        adapt: Adapt,
+        scale: impl Fn(f64) -> f64,
+        t_end_s: f64,
+    ) -> (f64, f64) {
+        let p = params();
+        let mut c = Blsc::with_variant(&p, ControllerVariant::Standard).unwrap();
+        let b_params = GRAVITY_MPS2 / p.vehicle.hover_thrust_norm;
+        let (mut z, mut vz, dt) = (-1.0f64, 0.0f64, 0.01);
+        let mut worst: f64 = 0.0;
+        let n = (t_end_s / dt) as usize;
+        for k in 0..n {
+            let t = k as f64 * dt;
+            let out = c.update(
+                t,
+                &BlscInput {
+                    p_ned_m: Vector3::new(0.0, 0.0, z),
+                    v_ned_mps: Vector3::new(0.0, 0.0, vz),
+                    reference: hold(Vector3::new(0.0, 0.0, -1.0)),
+                    platform: None,
+                    yaw_sp_rad: 0.0,
+                    max_tilt_rad: None,
+                    adapt,
+                },
+            );
+            let az = GRAVITY_MPS2 - out.setpoint.thrust_norm * b_params * scale(t);
+            vz += az * dt;
+            z += vz * dt;
+            if t > t_end_s - 5.0 {
+                worst = worst.max((z + 1.0).abs());
+            }
+        }
+        (worst, c.status().d_hat_z_mps2)
+    }
+
+    #[test]
+    fn given_a_hover_thrust_25_percent_off_when_holding_then_the_vertical_estimate_removes_the_error(
+    ) {
+        for scale in [1.0 / 0.75, 1.0 / 1.25, 0.571 / 0.493] {
+            // Given a vehicle whose true hover thrust is 0.75x, 1.25x or (as PX4 SIH) 0.86x the
+            // params file's, without adaptation the sliding law alone leaves a height error
+            let (frozen, _) = hold_with_thrust_error(Adapt::Off, |_| scale, 20.0);
+            // When the vertical estimate adapts
+            let (adapted, d_hat) = hold_with_thrust_error(Adapt::Full, |_| scale, 20.0);
+            // Then after 15 s the height error is under 2 cm and several times smaller
+            assert!(
+                adapted < 0.02,
+                "scale {scale}: {adapted} m (frozen {frozen} m)"
+            );
+            assert!(
+                frozen > 4.0 * adapted,
+                "scale {scale}: {frozen} vs {adapted}"
+            );
+            // and d̂ is what holds it: the thrust (g + d̂)/b̂ hovers when g = (g + d̂) scale,
+            // d̂ = g (1/scale − 1), within 10 %
+            let want = GRAVITY_MPS2 * (1.0 / scale - 1.0);
+            assert!(
+                (d_hat - want).abs() < 0.1 * want.abs(),
+                "scale {scale}: {d_hat} vs {want}"
+            );
+        }
+    }
+
+    #[test]
+    fn given_battery_sag_when_holding_then_the_estimate_follows_it() {
+        // Thrust per unit command falling by 15 % over 60 s (a sagging battery)
+        let sag = |t: f64| 1.0 - 0.15 * (t / 60.0).min(1.0);
+        let (adapted, _) = hold_with_thrust_error(Adapt::Full, sag, 60.0);
+        let (frozen, _) = hold_with_thrust_error(Adapt::Off, sag, 60.0);
+        assert!(adapted < 0.03, "{adapted} m (frozen {frozen} m)");
+        assert!(frozen > 3.0 * adapted, "{frozen} vs {adapted}");
+    }
+
+    #[test]
+    fn given_too_little_thrust_on_the_ground_then_only_more_thrust_is_learned() {
+        let p = params();
+        let mut c = Blsc::with_variant(&p, ControllerVariant::Standard).unwrap();
+        let input = |z_ref: f64| BlscInput {
+            p_ned_m: Vector3::zeros(),
+            v_ned_mps: Vector3::zeros(),
+            reference: hold(Vector3::new(0.0, 0.0, z_ref)),
+            platform: None,
+            yaw_sp_rad: 0.0,
+            max_tilt_rad: None,
+            adapt: Adapt::MoreThrustOnly,
+        };
+        // The reference above the vehicle (it cannot follow): d̂ grows (more thrust)
+        for k in 0..100 {
+            c.update(f64::from(k) * 0.01, &input(-0.5));
+        }
+        let grown = c.status().d_hat_z_mps2;
+        assert!(grown > 0.1, "{grown}");
+        // The reference below it: d̂ does not shrink
+        for k in 100..200 {
+            c.update(f64::from(k) * 0.01, &input(0.5));
+        }
+        assert_eq!(c.status().d_hat_z_mps2, grown);
     }
 }

@@ -199,6 +199,11 @@ impl Mission {
         self.phase
     }
 
+    /// The hover thrust End's settle thrust is a fraction of (PX4's, or the in-flight estimate).
+    pub fn set_hover_thrust(&mut self, hover_thrust_norm: f64) {
+        self.hover_thrust_norm = hover_thrust_norm;
+    }
+
     /// Shell time the flight started (the handshake completed), s.
     pub fn flight_start_s(&self) -> Option<f64> {
         self.flight_start_s
@@ -422,7 +427,7 @@ impl Mission {
                 px4_mode_name(ap.custom_mode)
             )
         } else if !ap.armed && disarm_is_takeover {
-            "PX4 disarmed in flight (not asked by the app)".to_string()
+            "PX4 disarmed (not asked by the app)".to_string()
         } else {
             return None;
         };

@@ -40,7 +40,7 @@ use autopilot::{origin_requests, AutopilotEvent, AutopilotState};
 use clock::AutopilotClock;
 use handshake::AckResult;
 use link::{classify, Sender};
-use mavlink::dialects::common::MavMessage;
+use mavlink::dialects::common::{self as c, MavMessage};
 use mavlink::MavHeader;
 use mission::{
     command_message, level_attitude_at_yaw, settle_attitude, Mission, MissionEnd, MissionPhase,
@@ -193,12 +193,25 @@ pub struct CompanionNode {
     last_attitude_cmd: Option<UnitQuaternion<f64>>,
     next_heartbeat_s: Option<f64>,
     limits: NodeLimits,
+    /// PX4's MPC_THR_HOVER: requests sent, last request (shell s), and the answer taken.
+    hover_requests: u32,
+    hover_requested_s: Option<f64>,
+    hover_from_autopilot: Option<f64>,
     /// Shell time of the first tick, s.
     first_tick_s: Option<f64>,
     /// Build log records (off in campaigns: nothing reads them).
     records: bool,
     status: NodeStatus,
 }
+
+/// PX4's hover thrust parameter.
+pub const HOVER_PARAM: &str = "MPC_THR_HOVER";
+/// Plausible range of [`HOVER_PARAM`] (PX4 allows 0.1-0.8).
+pub const HOVER_PARAM_MIN: f64 = 0.1;
+/// See [`HOVER_PARAM_MIN`].
+pub const HOVER_PARAM_MAX: f64 = 0.8;
+/// Requests for [`HOVER_PARAM`] before flying with the params file's value.
+pub const HOVER_PARAM_ATTEMPTS: u32 = 5;
 
 /// Autopilot time as MAVLink's wrapping `time_boot_ms`.
 fn wrap_time_ms(t_s: f64) -> u32 {
@@ -236,6 +249,9 @@ impl CompanionNode {
             last_attitude_cmd: None,
             next_heartbeat_s: None,
             limits: NodeLimits::default(),
+            hover_requests: 0,
+            hover_requested_s: None,
+            hover_from_autopilot: None,
             first_tick_s: None,
             records,
             status: NodeStatus::default(),
@@ -259,6 +275,9 @@ impl CompanionNode {
         self.last_attitude_cmd = None;
         self.next_heartbeat_s = None;
         self.first_tick_s = None;
+        self.hover_requests = 0;
+        self.hover_requested_s = None;
+        self.hover_from_autopilot = None;
         self.status = NodeStatus::default();
     }
 
@@ -355,6 +374,12 @@ impl CompanionNode {
     }
 
     fn on_autopilot(&mut self, local_s: f64, msg: &MavMessage, out: &mut NodeOutput) {
+        if let MavMessage::PARAM_VALUE(p) = msg {
+            if p.param_id.to_str().is_ok_and(|id| id == HOVER_PARAM) {
+                self.on_hover_param(local_s, f64::from(p.param_value), out);
+            }
+            return;
+        }
         let Some(ev) = self.ap.on_message(local_s, msg) else {
             return;
         };
@@ -434,6 +459,71 @@ impl CompanionNode {
             .push(link::gps_measurement(g, &frame, t_arrival, &self.params));
     }
 
+    /// PX4's MPC_THR_HOVER answered: taken for b̂ before the flight, when plausible.
+    fn on_hover_param(&mut self, local_s: f64, value: f64, out: &mut NodeOutput) {
+        if self.hover_from_autopilot.is_some()
+            || !matches!(
+                self.mission.phase(),
+                MissionPhase::WaitAutopilot | MissionPhase::Handshake
+            )
+        {
+            return;
+        }
+        let now = self.ap_now(local_s);
+        let params_h = self.params.vehicle.hover_thrust_norm;
+        if (HOVER_PARAM_MIN..=HOVER_PARAM_MAX).contains(&value) {
+            self.hover_from_autopilot = Some(value);
+            self.lander.set_hover_thrust(value);
+            self.mission.set_hover_thrust(value);
+            let text = format!(
+                "hover thrust {value:.3} from PX4's {HOVER_PARAM} (params file: {params_h:.3}); \
+                 the vertical estimate corrects it in flight"
+            );
+            self.event(now, "hover_thrust", text, out);
+        } else {
+            self.hover_requests = HOVER_PARAM_ATTEMPTS;
+            let text = format!(
+                "PX4's {HOVER_PARAM} = {value} is outside [{HOVER_PARAM_MIN}, {HOVER_PARAM_MAX}]: \
+                 ignored, flying with the params file's {params_h:.3}"
+            );
+            self.event(now, "hover_thrust", text, out);
+        }
+    }
+
+    /// Asks PX4 for MPC_THR_HOVER once a second before the flight, a few times.
+    fn request_hover_param(&mut self, local_s: f64, out: &mut NodeOutput) {
+        let waiting = matches!(
+            self.mission.phase(),
+            MissionPhase::WaitAutopilot | MissionPhase::Handshake
+        );
+        if self.hover_from_autopilot.is_some()
+            || !waiting
+            || self.ap.last_heartbeat_s.is_none()
+            || self.hover_requests >= HOVER_PARAM_ATTEMPTS
+            || self.hover_requested_s.is_some_and(|t| local_s - t < 1.0)
+        {
+            return;
+        }
+        self.hover_requests += 1;
+        self.hover_requested_s = Some(local_s);
+        out.messages
+            .push(MavMessage::PARAM_REQUEST_READ(c::PARAM_REQUEST_READ_DATA {
+                param_index: -1,
+                target_system: self.params.app.autopilot_sysid,
+                target_component: 1,
+                param_id: HOVER_PARAM.into(),
+            }));
+        if self.hover_requests == HOVER_PARAM_ATTEMPTS {
+            let now = self.ap_now(local_s);
+            let text = format!(
+                "last request for PX4's {HOVER_PARAM}; without an answer the params file's {:.3} \
+                 is flown, corrected in flight by the vertical estimate",
+                self.params.vehicle.hover_thrust_norm
+            );
+            self.event(now, "hover_thrust", text, out);
+        }
+    }
+
     /// A bundle measurement from the camera pipeline (autopilot time inside).
     pub fn on_vision(&mut self, measurement: PlatformMeasurement) {
         self.status.vision_measurements += 1;
@@ -507,6 +597,7 @@ impl CompanionNode {
         if self.ap.origin_request_due(local_s, ready) {
             out.messages.extend(origin_requests(ap_sysid));
         }
+        self.request_hover_param(local_s, out);
         if self.mission.phase() == MissionPhase::Handshake {
             // The platform estimate follows the ground vehicle's GPS before the flight.
             self.lander.observe_gps(now, &mut self.pending);
@@ -779,8 +870,9 @@ impl CompanionNode {
             LanderCommand::MotorsOff => {
                 self.event(now, "end", "touchdown: cutting the motors".into(), out);
                 self.mission.end_flight(local_s);
-                let thrust =
-                    self.params.app.end_settle_thrust_ratio * self.params.vehicle.hover_thrust_norm;
+                let hover = self.lander.hover_thrust_est_norm();
+                self.mission.set_hover_thrust(hover);
+                let thrust = self.params.app.end_settle_thrust_ratio * hover;
                 let sp = self.settle_setpoint(now, thrust);
                 out.messages.push(sp);
             }

@@ -137,8 +137,12 @@ pub struct Px4Config {
     pub system_id: u8,
     /// MAVLink component id of the autopilot.
     pub component_id: u8,
-    /// Normalised collective thrust that hovers the vehicle (MPC_THR_HOVER).
+    /// Normalised collective thrust that hovers the vehicle: what the emulated position
+    /// controller flies with (PX4's hover thrust estimator converged).
     pub hover_thrust_norm: f64,
+    /// What the MPC_THR_HOVER parameter says (PARAM_VALUE), when it is not the vehicle's true
+    /// hover thrust (an uncalibrated PX4: its default is 0.5); `None`: `hover_thrust_norm`.
+    pub hover_param_norm: Option<f64>,
     /// Offboard setpoint timeout that triggers the failsafe, s (COM_OF_LOSS_T).
     pub offboard_loss_timeout_s: f64,
     /// The failsafe action (COM_OBL_RC_ACT).
@@ -178,6 +182,7 @@ impl Default for Px4Config {
             system_id: 1,
             component_id: 1,
             hover_thrust_norm: 0.5,
+            hover_param_norm: None,
             offboard_loss_timeout_s: 1.0,
             offboard_loss_action: OffboardLossAction::Hold,
             offboard_max_gap_s: 0.5,

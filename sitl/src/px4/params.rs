@@ -42,7 +42,7 @@ pub fn get(cfg: &Px4Config, index: usize) -> Option<f64> {
         "MAV_SYS_ID" => f64::from(cfg.system_id),
         "MIS_TAKEOFF_ALT" => cfg.takeoff_alt_m,
         "MPC_LAND_SPEED" => cfg.land_speed_mps,
-        "MPC_THR_HOVER" => cfg.hover_thrust_norm,
+        "MPC_THR_HOVER" => cfg.hover_param_norm.unwrap_or(cfg.hover_thrust_norm),
         "MPC_TKO_SPEED" => cfg.takeoff_speed_mps,
         _ => return None,
     })

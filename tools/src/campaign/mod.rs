@@ -99,6 +99,10 @@ pub struct CampaignArgs {
     /// reference next to the simulator's truth), for diagnosing failures.
     #[arg(long)]
     pub trace_dir: Option<PathBuf>,
+    /// What the emulated PX4 answers for MPC_THR_HOVER (default: the simulated vehicle's true
+    /// hover thrust); e.g. 0.5, PX4's default, for an uncalibrated autopilot.
+    #[arg(long)]
+    pub px4_hover_param: Option<f64>,
 }
 
 /// Subcommands of `dynland campaign`.
@@ -322,6 +326,14 @@ fn run_campaign(args: &CampaignArgs) -> Result<(), CampaignError> {
     let opts = load_options(&params, &args.scenario, args.controller.map(Into::into))?;
     let mut opts = opts;
     opts.trace = args.trace_dir.is_some();
+    if let Some(h) = args.px4_hover_param {
+        if !(h > 0.0 && h < 1.0) {
+            return Err(CampaignError::Config(format!(
+                "--px4-hover-param {h}: must be in (0, 1)"
+            )));
+        }
+        opts.px4_hover_param = Some(h);
+    }
     if let Some(s) = args.planner {
         opts.params.planner.strategy = s.into();
     }

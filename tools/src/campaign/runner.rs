@@ -56,6 +56,9 @@ pub struct RunOptions {
     pub linger_s: f64,
     /// Record a [`TraceRow`] at every control tick of the flying phase (diagnostics).
     pub trace: bool,
+    /// What the emulated PX4 answers for MPC_THR_HOVER (`None`: the simulated vehicle's true
+    /// hover thrust, as a PX4 whose estimate converged and was saved).
+    pub px4_hover_param: Option<f64>,
     /// Render only the pixels the detector reads (its crop; the rest of the frame only when it
     /// searches the whole of it): the same pixels there, the same flight, less rendering.
     /// `false` renders every searched frame whole (the parity test's reference).
@@ -74,6 +77,7 @@ impl RunOptions {
             vision_latency_s: 0.02,
             linger_s: 1.0,
             trace: false,
+            px4_hover_param: None,
             render_on_demand: true,
         }
     }
@@ -175,7 +179,10 @@ pub fn run_one(
         &opts.scenario,
         seed,
         &StepperConfig {
-            px4: Default::default(),
+            px4: dynland_sitl::px4::Px4Config {
+                hover_param_norm: opts.px4_hover_param,
+                ..Default::default()
+            },
             px4_hover_from_world: true,
             rover: RoverConfig {
                 system_id: opts.params.app.ground_vehicle_sysid,
