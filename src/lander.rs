@@ -14,8 +14,9 @@
 //! 4. sample the plan at `now` and run the BLSC, which gives the attitude + thrust setpoint;
 //! 5. End: motors off; Failsafe: hand the vehicle back to the autopilot.
 
-use crate::control::blsc::Adapt;
-use crate::control::{AttitudeSetpoint, Blsc, BlscInput, BlscOutput, ControlError, Reference};
+use crate::control::{
+    Adapt, AttitudeSetpoint, Blsc, BlscInput, BlscOutput, ControlError, Reference,
+};
 use crate::estimation::{
     EkfError, MeasurementSource, PlatformEkf, PlatformEstimate, PlatformMeasurement, UpdateOutcome,
 };

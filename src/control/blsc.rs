@@ -152,21 +152,8 @@ impl Blsc {
 
     /// Builds the controller with an explicit variant (for baselines on the same params).
     pub fn with_variant(params: &Params, variant: ControllerVariant) -> Result<Self, ControlError> {
+        // The ranges are checked by `Params::validate`, the one place for them.
         let c: &ControlParams = &params.control;
-        for (key, value) in [
-            ("control.phi_xy_mps", c.phi_xy_mps),
-            ("control.phi_z_mps", c.phi_z_mps),
-            ("control.lambda_xy_per_s", c.lambda_xy_per_s),
-            ("control.lambda_z_per_s", c.lambda_z_per_s),
-        ] {
-            if !(value > 0.0 && value.is_finite()) {
-                return Err(ControlError::BadParam {
-                    key,
-                    value,
-                    reason: "must be positive",
-                });
-            }
-        }
         Ok(Self {
             variant,
             lambda: Vector3::new(c.lambda_xy_per_s, c.lambda_xy_per_s, c.lambda_z_per_s),

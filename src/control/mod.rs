@@ -7,5 +7,5 @@ pub mod blsc;
 pub mod wind;
 
 pub use attitude::{AttitudeMapper, AttitudeSetpoint};
-pub use blsc::{Blsc, BlscInput, BlscOutput, BlscStatus, ControlError, Reference};
+pub use blsc::{Adapt, Blsc, BlscInput, BlscOutput, BlscStatus, ControlError, Reference};
 pub use wind::{WindModel, WindSample};

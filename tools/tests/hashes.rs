@@ -1,6 +1,7 @@
-//! Behaviour kept across the companion-node refactor: the in-process campaign flies the same
-//! flights as before it. The setpoint hash of a run covers every SET_ATTITUDE_TARGET the app
-//! sent (time, quaternion, thrust), so one changed setpoint changes it.
+//! Behaviour kept: the in-process campaign flies the recorded flights. The setpoint hash of a run
+//! covers every SET_ATTITUDE_TARGET the app sent (time, quaternion, thrust), so one changed
+//! setpoint changes it. A deliberate change of the flights re-measures the list (its header says
+//! on which commit); a refactor must keep it.
 // Test helpers outside #[test] functions panic on purpose too.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -8,9 +9,9 @@ use dynland_tools::campaign::{load_options, run_seeds};
 use std::collections::BTreeMap;
 use std::path::Path;
 
-/// `scenario -> [(seed, hash)]` from the list measured on main 7743ff0.
+/// `scenario -> [(seed, hash)]` from the recorded list.
 fn golden() -> BTreeMap<String, Vec<(u64, String)>> {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/setpoint_hashes_7743ff0.txt");
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/setpoint_hashes.txt");
     let text = std::fs::read_to_string(&path).expect("the hash list");
     let mut out: BTreeMap<String, Vec<(u64, String)>> = BTreeMap::new();
     for line in text
@@ -26,11 +27,11 @@ fn golden() -> BTreeMap<String, Vec<(u64, String)>> {
     out
 }
 
-/// Given the hashes of the moving, static and truck scenarios, seeds 0..50, measured before the
-/// refactor, when the same seeds are flown now with the params file each scenario picks, then
-/// every run's setpoint hash is the same.
+/// Given the recorded hashes of the moving, static and truck scenarios, seeds 0..50, when the
+/// same seeds are flown now with the params file each scenario picks, then every run's setpoint
+/// hash is the same.
 #[test]
-fn the_campaign_flies_the_same_flights_as_before_the_companion_node() {
+fn the_campaign_flies_the_recorded_flights() {
     // Run from the workspace root: the params and scenario paths are relative to it.
     std::env::set_current_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join("..")).expect("cd");
     let golden = golden();
