@@ -914,3 +914,61 @@ fn given_px4_not_ready_yet_when_the_app_starts_then_it_waits_arms_once_ready_and
     );
     assert_log_complete(&log);
 }
+
+/// Given the ground vehicle's GPS on a link of its own (its radio: here dynland-sitl's second
+/// link, which also carries the autopilot's telemetry, dropped there), when the app flies the
+/// static scenario with `--ground-vehicle-link`, then the fixes arrive on that link and it lands.
+#[test]
+fn given_the_ground_vehicle_on_its_own_link_when_flying_then_it_lands() {
+    let _g = one_at_a_time();
+    let dir = tmp_dir("gvlink");
+    let params = params_for("static", &dir);
+    let (app_port, gv_port, cam_port) = (free_udp_port(), free_udp_port(), free_tcp_port());
+    let sim = Sim::start_with(
+        "static",
+        0,
+        app_port,
+        Some(cam_port),
+        &[
+            "--rover-link",
+            "gcs",
+            "--gcs-local-port",
+            "0",
+            "--gcs-port",
+            &gv_port.to_string(),
+        ],
+    );
+    let log = dir.join("gvlink.mcap");
+    let app = Command::new(app_bin())
+        .current_dir(root())
+        .arg("fly")
+        .arg("--params")
+        .arg(&params)
+        .args(["--autopilot", &format!("udpin:127.0.0.1:{app_port}")])
+        .args([
+            "--ground-vehicle-link",
+            &format!("udpin:127.0.0.1:{gv_port}"),
+        ])
+        .args(["--camera", &format!("sitl:127.0.0.1:{cam_port}")])
+        .arg("--log")
+        .arg(&log)
+        .args(["--time-limit-s", "40", "--json"])
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(dir.join("fly.stderr")).expect("stderr file"))
+        .spawn()
+        .expect("start dynland fly");
+    let (st, report) = finish_fly(app, Duration::from_secs(60));
+    let outcome = sim.outcome(Duration::from_secs(20));
+    assert_clean_exit(st, "dynland fly");
+    assert_eq!(end_kind(&report), "landed", "report: {report}");
+    assert_eq!(outcome["outcome"], "landed", "simulator: {outcome}");
+    assert!(
+        report["gps_fixes"].as_u64().unwrap_or(0) > 5,
+        "report: {report}"
+    );
+    // The second link also carried the autopilot's telemetry: counted as foreign there.
+    assert!(
+        report["link"]["foreign"].as_u64().unwrap_or(0) > 100,
+        "report: {report}"
+    );
+}

@@ -368,6 +368,12 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
             }
             r = recv_on(ground.as_mut(), &mut gv_msgs, &mut gv_counters) => {
                 if r.is_ok() {
+                    // The ground vehicle's own link carries only the ground vehicle: anything
+                    // else on it is counted as foreign and dropped.
+                    let gv = sh.gv_sysid;
+                    let before = gv_msgs.len();
+                    gv_msgs.retain(|(h, _)| h.system_id == u32::from(gv));
+                    gv_counters.foreign += (before - gv_msgs.len()) as u64;
                     sh.receive(None, None, &mut gv_msgs);
                 } else {
                     gv_msgs.clear();
@@ -385,7 +391,7 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
     link.datagrams += gv_counters.datagrams;
     link.messages += gv_counters.messages;
     link.garbage_datagrams += gv_counters.garbage_datagrams;
-    link.foreign = status.foreign_messages;
+    link.foreign = status.foreign_messages + gv_counters.foreign;
     let end = status
         .end
         .as_ref()
