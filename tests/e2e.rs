@@ -833,39 +833,46 @@ fn given_no_camera_when_flying_then_it_follows_on_gps_and_never_lands() {
     assert_log_complete(&log);
 }
 
+/// `dynland-sitl` on `scenario` (seed 0, camera on, `sim_args` added) and `dynland fly` against
+/// it with `time_limit_s`, in `tmp_dir(name)`; asserts a clean exit and that the app and the
+/// simulator both say landed, with a complete log. Returns the app's report and the log path.
+fn fly_and_land(
+    name: &str,
+    scenario: &str,
+    sim_args: &[&str],
+    time_limit_s: f64,
+) -> (Value, PathBuf) {
+    let dir = tmp_dir(name);
+    let params = params_for(scenario, &dir);
+    let (app_port, cam_port) = (free_udp_port(), free_tcp_port());
+    let sim = Sim::start_with(scenario, 0, app_port, Some(cam_port), sim_args);
+    let log = dir.join(format!("{name}.mcap"));
+    let app = start_fly(
+        &params,
+        app_port,
+        &format!("sitl:127.0.0.1:{cam_port}"),
+        &log,
+        time_limit_s,
+        &dir.join("fly.stderr"),
+    );
+    let (st, report) = finish_fly(app, Duration::from_secs_f64(time_limit_s + 30.0));
+    let outcome = sim.outcome(Duration::from_secs(20));
+    assert_clean_exit(st, "dynland fly");
+    assert_eq!(end_kind(&report), "landed", "report: {report}");
+    assert_eq!(outcome["outcome"], "landed", "simulator: {outcome}");
+    assert_log_complete(&log);
+    (report, log)
+}
+
 /// Given the simulator's clock running at 0.7x the wall clock (as PX4 SITL in lockstep does),
 /// when the app flies the moving scenario, then no false "vehicle state stale" failsafe fires
 /// and it lands.
 #[test]
 fn given_a_slow_autopilot_clock_when_flying_then_no_false_stale_failsafe_and_it_lands() {
     let _g = one_at_a_time();
-    let dir = tmp_dir("slowclock");
-    let params = params_for("moving", &dir);
-    let (app_port, cam_port) = (free_udp_port(), free_tcp_port());
-    let sim = Sim::start_with(
-        "moving",
-        0,
-        app_port,
-        Some(cam_port),
-        &["--no-gcs", "--speed", "0.7"],
-    );
-    let log = dir.join("slowclock.mcap");
-    let app = start_fly(
-        &params,
-        app_port,
-        &format!("sitl:127.0.0.1:{cam_port}"),
-        &log,
-        90.0,
-        &dir.join("fly.stderr"),
-    );
-    let (st, report) = finish_fly(app, Duration::from_secs(120));
-    let outcome = sim.outcome(Duration::from_secs(20));
-    assert_clean_exit(st, "dynland fly");
+    let (report, _) = fly_and_land("slowclock", "moving", &["--no-gcs", "--speed", "0.7"], 90.0);
     let transitions = report["transitions"].to_string();
     assert!(!transitions.contains("stale"), "transitions: {transitions}");
-    assert_eq!(end_kind(&report), "landed", "report: {report}");
-    assert_eq!(outcome["outcome"], "landed", "simulator: {outcome}");
-    assert_log_complete(&log);
 }
 
 /// Given a simulated PX4 that refuses to arm for its first 6 s (its pre-arm checks, as PX4 SIH
@@ -874,30 +881,12 @@ fn given_a_slow_autopilot_clock_when_flying_then_no_false_stale_failsafe_and_it_
 #[test]
 fn given_px4_not_ready_yet_when_the_app_starts_then_it_waits_arms_once_ready_and_lands() {
     let _g = one_at_a_time();
-    let dir = tmp_dir("early");
-    let params = params_for("static", &dir);
-    let (app_port, cam_port) = (free_udp_port(), free_tcp_port());
-    let sim = Sim::start_with(
+    let (report, log) = fly_and_land(
+        "early",
         "static",
-        0,
-        app_port,
-        Some(cam_port),
         &["--no-gcs", "--ready-after-s", "6"],
-    );
-    let log = dir.join("early.mcap");
-    let app = start_fly(
-        &params,
-        app_port,
-        &format!("sitl:127.0.0.1:{cam_port}"),
-        &log,
         40.0,
-        &dir.join("fly.stderr"),
     );
-    let (st, report) = finish_fly(app, Duration::from_secs(60));
-    let outcome = sim.outcome(Duration::from_secs(20));
-    assert_clean_exit(st, "dynland fly");
-    assert_eq!(end_kind(&report), "landed", "report: {report}");
-    assert_eq!(outcome["outcome"], "landed", "simulator: {outcome}");
     assert!(
         report["mission_start_s"].as_f64().unwrap_or(0.0) > 6.0,
         "armed only once PX4 was ready: {report}"
@@ -912,7 +901,6 @@ fn given_px4_not_ready_yet_when_the_app_starts_then_it_waits_arms_once_ready_and
         !ev.iter().any(|(_, m)| m.contains("TemporarilyRejected")),
         "no arm attempt before PX4 was ready: {ev:?}"
     );
-    assert_log_complete(&log);
 }
 
 /// Given the ground vehicle's GPS on a link of its own (its radio: here dynland-sitl's second
