@@ -295,6 +295,12 @@ impl Fsm {
         }
     }
 
+    /// The deck height above the local origin the touchdown point is at (measured in flight:
+    /// [`crate::estimation::DeckHeight`]), m.
+    pub fn set_deck_height(&mut self, deck_height_m: f64) {
+        self.deck_height_m = deck_height_m;
+    }
+
     /// Touchdown point for a platform state: P − offset · heading, at the landing height above
     /// the deck (the centre of mass with the gear on the deck), NED.
     pub fn touchdown_point_ned_m(&self, platform: &PlatformState) -> Vector3<f64> {

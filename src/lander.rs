@@ -18,7 +18,8 @@ use crate::control::{
     Adapt, AttitudeSetpoint, Blsc, BlscInput, BlscOutput, ControlError, Reference,
 };
 use crate::estimation::{
-    EkfError, MeasurementSource, PlatformEkf, PlatformEstimate, PlatformMeasurement, UpdateOutcome,
+    DeckHeight, EkfError, MeasurementSource, PlatformEkf, PlatformEstimate, PlatformMeasurement,
+    UpdateOutcome,
 };
 use crate::fsm::{
     FlightState, Fsm, FsmError, FsmInput, PlatformSnapshot, Transition, VehicleSnapshot,
@@ -35,7 +36,8 @@ const OUTCOMES_CAPACITY: usize = 64;
 /// The vehicle state from the autopilot.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VehicleState {
-    /// Time of validity, s.
+    /// Time of the autopilot's measurement, s (its staleness is judged on it; the shell may
+    /// propagate the position to the tick).
     pub t_s: f64,
     /// Position, NED, m.
     pub p_ned_m: Vector3<f64>,
@@ -139,6 +141,8 @@ pub struct Lander {
     hover_since_s: Option<f64>,
     /// Hover-then-descend: the station was held long enough; descending.
     descending: bool,
+    /// The deck's height in the local frame, measured by the tag poses.
+    deck: DeckHeight,
 }
 
 impl Lander {
@@ -166,12 +170,14 @@ impl Lander {
             first_detection_s: None,
             hover_since_s: None,
             descending: false,
+            deck: DeckHeight::new(&params.platform),
         })
     }
 
     /// Back to the initial state (Stand By, nothing known).
     pub fn reset(&mut self) {
         self.ekf.reset();
+        self.deck.reset();
         self.fsm.reset();
         self.planner.reset();
         self.blsc.reset();
@@ -210,6 +216,11 @@ impl Lander {
     /// The controller.
     pub fn blsc(&self) -> &Blsc {
         &self.blsc
+    }
+
+    /// The deck-height filter (the tag-measured height of the deck in the local frame).
+    pub fn deck(&self) -> &DeckHeight {
+        &self.deck
     }
 
     /// The measurements of the last tick and what the EKF did with them.
@@ -305,6 +316,9 @@ impl Lander {
             );
             if ok {
                 accepted_any = true;
+                if let (MeasurementSource::Vision, Some(p_d_m)) = (m.source, m.p_d_m) {
+                    self.deck.update(m.t_s, p_d_m, m.var_d_m2);
+                }
                 if m.source == MeasurementSource::Vision {
                     self.last_detection_s =
                         Some(self.last_detection_s.map_or(m.t_s, |t| t.max(m.t_s)));
@@ -327,6 +341,7 @@ impl Lander {
             };
         }
         // 2. FSM.
+        self.fsm.set_deck_height(self.deck.height_m());
         let fsm_in = FsmInput {
             vehicle: self.vehicle.map(|v| VehicleSnapshot {
                 t_s: v.t_s,
@@ -455,8 +470,7 @@ impl Lander {
         if self.descending {
             return PlanMode::Descend;
         }
-        let station =
-            crate::planning::hover_target(p, &pf.state, self.params.platform.deck_height_m, 0.0);
+        let station = crate::planning::hover_target(p, &pf.state, self.deck.height_m(), 0.0);
         if (station.p_ned_m - v.p_ned_m).norm() <= p.hover_settle_radius_m {
             let since = *self.hover_since_s.get_or_insert(now_s);
             if now_s - since >= p.hover_settle_s {
@@ -476,11 +490,11 @@ impl Lander {
     /// `control.touchdown_full_limit_height_m`: the vehicle still leans into the wind at the top
     /// of the zone and is level enough by the time its feet can reach the deck.
     fn touchdown_tilt_limit(&self, v: &VehicleState, pf: &PlatformEstimate) -> Option<f64> {
-        let height_m = -v.p_ned_m.z - self.params.platform.deck_height_m;
+        let height_m = -v.p_ned_m.z - self.deck.height_m();
         let touchdown = crate::planning::landing_target(
             &self.params.planner,
             &pf.state,
-            self.params.platform.deck_height_m,
+            self.deck.height_m(),
             0.0,
         );
         let d_m = (touchdown.p_ned_m.xy() - v.p_ned_m.xy()).norm();
@@ -558,7 +572,7 @@ impl Lander {
                 mode,
                 uav: x0,
                 platform: pf.state,
-                deck_height_m: self.params.platform.deck_height_m,
+                deck_height_m: self.deck.height_m(),
             },
         );
         let accepted = res.replanned;
@@ -750,6 +764,8 @@ mod tests {
             heading_rad: Some(0.0),
             cov_p_m2: Matrix2::identity() * 0.09,
             var_heading_rad2: 0.01,
+            p_d_m: None,
+            var_d_m2: 0.0,
         };
         let mut pending = vec![
             m(0.6, MeasurementSource::Vision),
@@ -797,6 +813,8 @@ mod tests {
                     heading_rad: Some(0.0),
                     cov_p_m2: Matrix2::identity() * 0.09,
                     var_heading_rad2: 0.01,
+                    p_d_m: None,
+                    var_d_m2: 0.0,
                 });
             }
             // Vision within 3.5 m behind the plate.
@@ -809,6 +827,8 @@ mod tests {
                     heading_rad: Some(0.0),
                     cov_p_m2: Matrix2::identity() * 1e-4,
                     var_heading_rad2: 1e-4,
+                    p_d_m: None,
+                    var_d_m2: 0.0,
                 });
             }
             let out = lander.update(

@@ -349,6 +349,15 @@ pub struct PlatformParams {
     pub deck_length_m: f64,
     /// Width of the horizontal deck, m.
     pub deck_width_m: f64,
+    /// Standard deviation of `deck_height_m` as the prior of the deck height filter, m: how far
+    /// the deck's height in the autopilot's local frame may be off (baro and EKF offsets,
+    /// another deck). The tag pose measures it in flight.
+    pub deck_height_prior_sigma_m: f64,
+    /// Drift of the deck height in the local frame (the autopilot's vertical drift), m/sqrt(s).
+    pub deck_height_drift_m_per_sqrt_s: f64,
+    /// Tag-pose deck heights further than this many standard deviations from the filter's are
+    /// rejected (a wrong pose).
+    pub deck_height_gate_sigma: f64,
 }
 
 /// What the app does when it hands the vehicle back to the autopilot.
@@ -403,6 +412,26 @@ pub struct AppParams {
     /// keeps a level frame from being blown off the deck before its feet touch.
     #[serde(rename = "end_settle_max_tilt_deg", deserialize_with = "deg_to_rad")]
     pub end_settle_max_tilt_rad: f64,
+    /// LOCAL_POSITION_NED rate asked of the autopilot (SET_MESSAGE_INTERVAL), Hz; 0: not asked.
+    pub position_rate_hz: f64,
+    /// ATTITUDE_QUATERNION rate asked of the autopilot, Hz; 0: not asked.
+    pub attitude_rate_hz: f64,
+    /// EXTENDED_SYS_STATE (PX4's land detector) rate asked of the autopilot, Hz; 0: not asked
+    /// (then End disarms only on vision evidence).
+    pub land_state_rate_hz: f64,
+    /// A stream below this fraction of its asked rate is asked again, then warned about.
+    pub rate_warn_ratio: f64,
+    /// PX4's land detector state older than this is unknown (never landed), s.
+    pub land_state_max_age_s: f64,
+    /// End's vision evidence of being down: the tag-measured height of the vehicle above the
+    /// deck at most this, m.
+    pub end_rest_max_height_m: f64,
+    /// End's vision evidence: the vertical speed at most this, m/s.
+    pub end_rest_max_speed_mps: f64,
+    /// End's vision evidence: both held this long on idle thrust, s.
+    pub end_rest_s: f64,
+    /// End's vision evidence: the newest tag measurement at most this old, s.
+    pub end_vision_max_age_s: f64,
 }
 
 /// The quadrotor's front camera: frame source, intrinsics, distortion and mount (paper II-E).
@@ -707,6 +736,23 @@ impl Params {
 
         let pf = &self.platform;
         nonneg("platform.deck_height_m", pf.deck_height_m, 10.0)?;
+        pos(
+            "platform.deck_height_prior_sigma_m",
+            pf.deck_height_prior_sigma_m,
+            10.0,
+        )?;
+        nonneg(
+            "platform.deck_height_drift_m_per_sqrt_s",
+            pf.deck_height_drift_m_per_sqrt_s,
+            1.0,
+        )?;
+        check_range(
+            "platform.deck_height_gate_sigma",
+            pf.deck_height_gate_sigma,
+            1.0,
+            100.0,
+            false,
+        )?;
         pos("platform.deck_length_m", pf.deck_length_m, 20.0)?;
         pos("platform.deck_width_m", pf.deck_width_m, 20.0)?;
 
@@ -1102,6 +1148,26 @@ impl Params {
             self.fsm.end_max_tilt_rad.to_degrees().max(0.0),
             false,
         )?;
+        for (key, v) in [
+            ("app.position_rate_hz", a.position_rate_hz),
+            ("app.attitude_rate_hz", a.attitude_rate_hz),
+            ("app.land_state_rate_hz", a.land_state_rate_hz),
+        ] {
+            nonneg(key, v, 1000.0)?;
+        }
+        check_range("app.rate_warn_ratio", a.rate_warn_ratio, 0.0, 1.0, false)?;
+        pos("app.land_state_max_age_s", a.land_state_max_age_s, 10.0)?;
+        pos("app.end_rest_max_height_m", a.end_rest_max_height_m, 1.0)?;
+        pos("app.end_rest_max_speed_mps", a.end_rest_max_speed_mps, 2.0)?;
+        nonneg("app.end_rest_s", a.end_rest_s, 5.0)?;
+        pos("app.end_vision_max_age_s", a.end_vision_max_age_s, 5.0)?;
+        if a.end_settle_s + a.end_rest_s >= a.disarm_timeout_s {
+            return Err(invalid(
+                "app.disarm_timeout_s",
+                a.disarm_timeout_s,
+                "greater than app.end_settle_s + app.end_rest_s (End needs that long to see the vehicle at rest)",
+            ));
+        }
         self.validate_camera_vision()?;
         Ok(())
     }

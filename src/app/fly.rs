@@ -11,7 +11,6 @@
 //! The log is flushed once a second and on every exit path.
 
 use super::transport::{Link, LinkError, LinkUrl};
-use crate::estimation::PlatformEstimate;
 use crate::lander::LanderError;
 use crate::log::records::Record;
 use crate::log::{FlightLog, LogError};
@@ -20,7 +19,6 @@ use crate::node::mission::MissionEnd;
 use crate::node::{CompanionNode, NodeLimits, NodeOutput, NodeStatus, StopRequest, TimeBase};
 use crate::params::{ControllerVariant, Params};
 use crate::vision::worker::{VisionEvent, VisionWorker};
-use crate::vision::PlatformPrior;
 use mavlink::dialects::common::MavMessage;
 use mavlink::MavHeader;
 use serde::Serialize;
@@ -220,8 +218,7 @@ impl Shell {
         }
         // The view gate's prior: the platform estimate now.
         if let (Some(w), Some(now)) = (self.vision.as_ref(), self.node.autopilot_time_s(local)) {
-            let e: Option<PlatformEstimate> = self.node.platform_estimate_at(now);
-            w.push_prior(e.map(|e| PlatformPrior::from_estimate(&e)));
+            w.push_prior(self.node.platform_prior_at(now));
         }
     }
 

@@ -50,6 +50,11 @@ pub struct PlatformMeasurement {
     pub cov_p_m2: Matrix2<f64>,
     /// Heading variance, rad² (ignored without a heading).
     pub var_heading_rad2: f64,
+    /// Measured NED down coordinate of the reference point (the deck's height, from the tag
+    /// pose), m; `None` when the source does not measure it (GPS).
+    pub p_d_m: Option<f64>,
+    /// Variance of `p_d_m`, m² (ignored without it).
+    pub var_d_m2: f64,
 }
 
 /// What the filter did with a measurement.
@@ -701,6 +706,8 @@ mod tests {
             )),
             cov_p_m2: Matrix2::identity() * p.gps_sigma_pos_m.powi(2),
             var_heading_rad2: p.gps_sigma_heading_rad.powi(2),
+            p_d_m: None,
+            var_d_m2: 0.0,
         }
     }
 

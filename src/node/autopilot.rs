@@ -49,6 +49,17 @@ pub enum AutopilotEvent {
     },
 }
 
+/// PX4's land detector as the app may use it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LandDetector {
+    /// A fresh EXTENDED_SYS_STATE says on the ground.
+    OnGround,
+    /// A fresh EXTENDED_SYS_STATE says in the air, taking off or landing.
+    InAir,
+    /// No fresh state (never sent, not asked for, or stale): neither landed nor flying.
+    Unknown,
+}
+
 /// The autopilot as the app knows it (see the module documentation).
 #[derive(Debug, Clone)]
 pub struct AutopilotState {
@@ -62,9 +73,9 @@ pub struct AutopilotState {
     /// SYS_STATUS's pre-arm check health, when the autopilot reports the check (None: not
     /// reported, or no SYS_STATUS yet).
     pub prearm_ok: Option<bool>,
-    /// EXTENDED_SYS_STATE: PX4's land detector says on the ground (assumed until it says
-    /// otherwise: the vehicle starts on the ground).
-    pub landed_on_ground: bool,
+    /// EXTENDED_SYS_STATE: PX4's land detector state and its arrival time (shell clock), s.
+    /// Unknown until it comes; see [`AutopilotState::land_detector`].
+    pub land_state: Option<(c::MavLandedState, f64)>,
     /// Arrival time of the last HEARTBEAT (shell clock), s.
     pub last_heartbeat_s: Option<f64>,
     /// The local NED frame of the autopilot (its origin), once known.
@@ -111,7 +122,7 @@ impl AutopilotState {
             custom_mode: 0,
             system_status: c::MavState::MAV_STATE_UNINIT,
             prearm_ok: None,
-            landed_on_ground: true,
+            land_state: None,
             last_heartbeat_s: None,
             frame,
             vehicle: VehicleTelemetry::default(),
@@ -152,6 +163,24 @@ impl AutopilotState {
         }
     }
 
+    /// PX4's land detector at shell time `t_s`: what the newest EXTENDED_SYS_STATE said, or
+    /// [`LandDetector::Unknown`] when none came or it is older than `max_age_s` (a stale
+    /// "on ground" is never taken as landed).
+    pub fn land_detector(&self, t_s: f64, max_age_s: f64) -> LandDetector {
+        match self.land_state {
+            Some((s, at)) if t_s - at <= max_age_s => {
+                if s == c::MavLandedState::MAV_LANDED_STATE_ON_GROUND {
+                    LandDetector::OnGround
+                } else if s == c::MavLandedState::MAV_LANDED_STATE_UNDEFINED {
+                    LandDetector::Unknown
+                } else {
+                    LandDetector::InAir
+                }
+            }
+            _ => LandDetector::Unknown,
+        }
+    }
+
     /// Whether the last HEARTBEAT is older than `timeout_s` at shell time `t_s` (or never came).
     pub fn heartbeat_lost(&self, t_s: f64, timeout_s: f64) -> bool {
         self.last_heartbeat_s.is_none_or(|t| t_s - t > timeout_s)
@@ -186,8 +215,7 @@ impl AutopilotState {
                 None
             }
             MavMessage::EXTENDED_SYS_STATE(s) => {
-                self.landed_on_ground =
-                    s.landed_state == c::MavLandedState::MAV_LANDED_STATE_ON_GROUND;
+                self.land_state = Some((s.landed_state, t_s));
                 None
             }
             MavMessage::COMMAND_ACK(a) => Some(AutopilotEvent::Ack {
@@ -255,6 +283,28 @@ mod tests {
         assert!(ap.heartbeat_lost(2.6, 1.5));
         ap.on_message(3.0, &heartbeat(false, 0));
         assert!(!ap.armed);
+    }
+
+    #[test]
+    fn given_land_states_then_only_a_fresh_on_ground_is_landed() {
+        // Given no EXTENDED_SYS_STATE yet: unknown (not landed, as the vehicle starts)
+        let mut ap = AutopilotState::new(None);
+        assert_eq!(ap.land_detector(0.0, 1.0), LandDetector::Unknown);
+        let state = |landed_state| {
+            MavMessage::EXTENDED_SYS_STATE(c::EXTENDED_SYS_STATE_DATA {
+                landed_state,
+                ..Default::default()
+            })
+        };
+        // When it says on the ground: landed while fresh, unknown once stale
+        ap.on_message(1.0, &state(c::MavLandedState::MAV_LANDED_STATE_ON_GROUND));
+        assert_eq!(ap.land_detector(1.5, 1.0), LandDetector::OnGround);
+        assert_eq!(ap.land_detector(2.01, 1.0), LandDetector::Unknown);
+        // In the air and landing are flying; undefined is unknown
+        ap.on_message(3.0, &state(c::MavLandedState::MAV_LANDED_STATE_LANDING));
+        assert_eq!(ap.land_detector(3.0, 1.0), LandDetector::InAir);
+        ap.on_message(4.0, &state(c::MavLandedState::MAV_LANDED_STATE_UNDEFINED));
+        assert_eq!(ap.land_detector(4.0, 1.0), LandDetector::Unknown);
     }
 
     #[test]

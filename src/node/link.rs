@@ -225,6 +225,8 @@ pub fn gps_measurement(
         heading_rad: heading,
         cov_p_m2: Matrix2::identity() * e.gps_sigma_pos_m.powi(2),
         var_heading_rad2: e.gps_sigma_heading_rad.powi(2),
+        p_d_m: None,
+        var_d_m2: 0.0,
     }
 }
 

@@ -1,11 +1,11 @@
 //! The mission around the flight core, one block for the networked shell (`fly`) and the
 //! lockstep campaign runner: wait for the autopilot, the OFFBOARD handshake, the flight, End
-//! (level out on reduced thrust, idle, disarm) and the hand-back to the autopilot (AUTO.LOITER
+//! (level out on reduced thrust, idle, disarm on evidence of being down) and the hand-back to the autopilot (AUTO.LOITER
 //! or AUTO.LAND) when the app cannot go on. Pure: the shell passes its own monotonic time, the
 //! autopilot time (for the handshake) and the [`AutopilotState`]; each [`Mission::update`] says
 //! which setpoint to stream, which command to send, what to log and how the mission ended.
 
-use super::autopilot::{AutopilotEvent, AutopilotState};
+use super::autopilot::{AutopilotEvent, AutopilotState, LandDetector};
 use super::handshake::{
     px4_modes, AckResult, HandshakeCommand, HandshakePhase, OffboardHandshake, PX4_AUTO_SUB_LAND,
     PX4_AUTO_SUB_LOITER, PX4_MAIN_MODE_AUTO, PX4_MAIN_MODE_OFFBOARD,
@@ -40,6 +40,27 @@ pub enum MissionPhase {
     Done,
 }
 
+/// What End's disarm may rest on, from the node each tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DownInput {
+    /// PX4's land detector (fresh, else unknown).
+    pub land_detector: LandDetector,
+    /// The vehicle's height above the deck from the newest tag measurement (centre of mass, m),
+    /// when that is at most `app.end_vision_max_age_s` old.
+    pub vision_height_above_deck_m: Option<f64>,
+    /// The vehicle's vertical speed (telemetry, down positive), m/s.
+    pub v_down_mps: f64,
+}
+
+impl DownInput {
+    /// No evidence at all (before the flight, in tests).
+    pub const NONE: DownInput = DownInput {
+        land_detector: LandDetector::Unknown,
+        vision_height_above_deck_m: None,
+        v_down_mps: 0.0,
+    };
+}
+
 /// The setpoint to stream this tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum MissionSetpoint {
@@ -61,7 +82,8 @@ pub enum MissionSetpoint {
 pub enum MissionCommand {
     /// An OFFBOARD handshake step.
     Handshake(HandshakeCommand),
-    /// Disarm (forced after the disarm timeout).
+    /// Disarm (forced only on the tag's evidence of rest on the deck, which PX4's land
+    /// detector may never confirm on a moving deck).
     Disarm {
         /// Force (param2 = 21196).
         force: bool,
@@ -173,6 +195,13 @@ pub struct Mission {
     waiting_said: bool,
     /// Shell time the flight started (the handshake completed), s.
     flight_start_s: Option<f64>,
+    /// The AUTO sub mode of the hand-back when it is not `app.failsafe_action`'s (End without
+    /// evidence of being down: AUTO.LAND).
+    hand_back_sub: Option<u8>,
+    /// End: since when the vision evidence of being at rest on the deck holds (shell s).
+    rest_since_s: Option<f64>,
+    /// End: shell time of the last disarm request, s.
+    disarm_sent_s: Option<f64>,
 }
 
 impl Mission {
@@ -191,6 +220,9 @@ impl Mission {
             hand_back_reason: None,
             waiting_said: false,
             flight_start_s: None,
+            hand_back_sub: None,
+            rest_since_s: None,
+            disarm_sent_s: None,
         }
     }
 
@@ -276,13 +308,15 @@ impl Mission {
     }
 
     /// One tick at shell time `t_s` (autopilot time `ap_now_s`); `link_ready`: the shell can
-    /// send to the autopilot (its address is known).
+    /// send to the autopilot (its address is known); `down`: the evidence of being down that
+    /// End disarms on.
     pub fn update(
         &mut self,
         t_s: f64,
         ap_now_s: f64,
         ap: &AutopilotState,
         link_ready: bool,
+        down: &DownInput,
     ) -> MissionStep {
         let a = &self.app;
         let hb_lost = ap.heartbeat_lost(t_s, a.heartbeat_timeout_s);
@@ -353,43 +387,15 @@ impl Mission {
                 if let Some(step) = self.taken_over(ap, false) {
                     return step;
                 }
-                let a = &self.app;
-                // Level out on reduced thrust for a moment (the attitude loop needs thrust to
-                // level the frame; a cut while tilted lands tilted), then idle.
-                let settling = t_s - cut_s < a.end_settle_s && !ap.landed_on_ground;
-                let mut step = MissionStep::new(if settling {
-                    MissionSetpoint::Level {
-                        thrust_norm: a.end_settle_thrust_ratio * self.hover_thrust_norm,
-                    }
-                } else {
-                    MissionSetpoint::Idle
-                });
-                let timeout = t_s - cut_s > a.disarm_timeout_s;
-                if (ap.landed_on_ground && !settling) || timeout {
-                    // Force after the timeout: the motors must stop on the deck.
-                    step.command = Some(MissionCommand::Disarm { force: timeout });
-                }
-                if !ap.armed && ap.last_heartbeat_s.is_some_and(|t| t > cut_s) {
-                    step.end = Some(MissionEnd::Landed);
-                    self.phase = MissionPhase::Done;
-                } else if hb_lost {
-                    // Nobody left to confirm the disarm: say so and stop (idle was commanded).
-                    let reason = "autopilot heartbeat lost after End (idle thrust commanded, \
-                                  disarm not confirmed)"
-                        .to_string();
-                    step.events.push(("failsafe", reason.clone()));
-                    step.end = Some(MissionEnd::HandedBack { reason });
-                    self.phase = MissionPhase::Done;
-                }
-                step
+                self.ending_step(t_s, cut_s, ap, down, hb_lost)
             }
             MissionPhase::HandingBack { attempts, last_s } => {
                 let mut step = MissionStep::new(MissionSetpoint::None);
                 let (main, sub) = px4_modes(ap.custom_mode);
-                let want_sub = match a.failsafe_action {
+                let want_sub = self.hand_back_sub.unwrap_or(match a.failsafe_action {
                     FailsafeAction::Hold => PX4_AUTO_SUB_LOITER,
                     FailsafeAction::Land => PX4_AUTO_SUB_LAND,
-                };
+                });
                 let reason = self.hand_back_reason.clone().unwrap_or_default();
                 if (main == PX4_MAIN_MODE_AUTO && sub == want_sub) || !ap.armed {
                     step.end = Some(MissionEnd::HandedBack { reason });
@@ -416,6 +422,101 @@ impl Mission {
 }
 
 impl Mission {
+    /// End after the cut at `cut_s`: settle, idle, and disarm only with evidence of being down
+    /// (see [`DownInput`]); without it by `app.disarm_timeout_s`, hand the vehicle to PX4's
+    /// AUTO.LAND (its own land detector disarms), never a forced disarm in the air.
+    fn ending_step(
+        &mut self,
+        t_s: f64,
+        cut_s: f64,
+        ap: &AutopilotState,
+        down: &DownInput,
+        hb_lost: bool,
+    ) -> MissionStep {
+        let a = &self.app;
+        let px4_landed = down.land_detector == LandDetector::OnGround;
+        // Level out on reduced thrust for a moment (the attitude loop needs thrust to level the
+        // frame; a cut while tilted lands tilted), then idle.
+        let settling = t_s - cut_s < a.end_settle_s && !px4_landed;
+        let mut step = MissionStep::new(if settling {
+            MissionSetpoint::Level {
+                thrust_norm: a.end_settle_thrust_ratio * self.hover_thrust_norm,
+            }
+        } else {
+            MissionSetpoint::Idle
+        });
+        if !ap.armed && ap.last_heartbeat_s.is_some_and(|t| t > cut_s) {
+            step.end = Some(MissionEnd::Landed);
+            self.phase = MissionPhase::Done;
+            return step;
+        }
+        if hb_lost {
+            // Nobody left to confirm the disarm: say so and stop (idle was commanded).
+            let reason = "autopilot heartbeat lost after End (idle thrust commanded, \
+                          disarm not confirmed)"
+                .to_string();
+            step.events.push(("failsafe", reason.clone()));
+            step.end = Some(MissionEnd::HandedBack { reason });
+            self.phase = MissionPhase::Done;
+            return step;
+        }
+        // The vision's evidence: at rest on the deck, on idle thrust, for end_rest_s.
+        let at_rest = !settling
+            && down
+                .vision_height_above_deck_m
+                .is_some_and(|h| h <= a.end_rest_max_height_m)
+            && down.v_down_mps.abs() <= a.end_rest_max_speed_mps;
+        let rested_s = if at_rest {
+            t_s - *self.rest_since_s.get_or_insert(t_s)
+        } else {
+            self.rest_since_s = None;
+            0.0
+        };
+        let disarm = if settling {
+            None
+        } else if px4_landed {
+            Some((false, "PX4's land detector says landed".to_string()))
+        } else if at_rest && rested_s >= a.end_rest_s {
+            // A moving deck: PX4's land detector may never say landed (it wants the vehicle
+            // still in its local frame), and PX4 denies a plain disarm then. The tag says the
+            // vehicle sits on the deck, on idle thrust: force it.
+            Some((
+                true,
+                format!(
+                    "the tag puts the vehicle {:.2} m above the deck, at rest for {rested_s:.2} s \
+                     on idle thrust (PX4's land detector: {:?})",
+                    down.vision_height_above_deck_m.unwrap_or(f64::NAN),
+                    down.land_detector
+                ),
+            ))
+        } else {
+            None
+        };
+        let resend = self
+            .disarm_sent_s
+            .is_none_or(|t| t_s - t >= a.command_ack_timeout_s);
+        let has_evidence = disarm.is_some();
+        if let (Some((force, why)), true) = (disarm, resend) {
+            if self.disarm_sent_s.is_none() {
+                step.events.push(("end", format!("disarming: {why}")));
+            }
+            self.disarm_sent_s = Some(t_s);
+            step.command = Some(MissionCommand::Disarm { force });
+        } else if !has_evidence && t_s - cut_s > a.disarm_timeout_s {
+            let reason = format!(
+                "no evidence of being down {:.1} s after End (PX4's land detector: {:?}, tag \
+                 height above the deck: {}): handing to PX4's AUTO.LAND, no forced disarm",
+                a.disarm_timeout_s,
+                down.land_detector,
+                down.vision_height_above_deck_m
+                    .map_or("none".into(), |h| format!("{h:.2} m"))
+            );
+            self.hand_back_sub = Some(PX4_AUTO_SUB_LAND);
+            step.events.extend(self.hand_back(t_s, reason));
+        }
+        step
+    }
+
     /// In OFFBOARD under the app's control (confirmed by a HEARTBEAT when the flight started):
     /// a HEARTBEAT showing another mode, or disarmed (when `disarm_is_takeover`), means the pilot
     /// or PX4 took the vehicle. The mission ends there: no setpoint, no command, ever again.
@@ -563,10 +664,10 @@ mod tests {
         );
         // When the link is not ready yet, it waits; then it streams idle setpoints
         assert_eq!(
-            m.update(0.0, 0.0, &ap, false).setpoint,
+            m.update(0.0, 0.0, &ap, false, &DownInput::NONE).setpoint,
             MissionSetpoint::None
         );
-        let s = m.update(0.02, 0.02, &ap, true);
+        let s = m.update(0.02, 0.02, &ap, true, &DownInput::NONE);
         assert_eq!(m.phase(), MissionPhase::Handshake);
         assert_eq!(s.events[0].0, "handshake");
         // After the prestream it asks for OFFBOARD; the autopilot accepts both steps
@@ -574,7 +675,7 @@ mod tests {
         let mut started = false;
         while t < 10.0 && !started {
             t += 0.02;
-            let s = m.update(t, t, &ap, true);
+            let s = m.update(t, t, &ap, true, &DownInput::NONE);
             assert!(matches!(
                 s.setpoint,
                 MissionSetpoint::Idle | MissionSetpoint::Fly
@@ -600,21 +701,114 @@ mod tests {
         }
         assert!(started, "flight started");
         assert_eq!(m.phase(), MissionPhase::Flying);
-        assert_eq!(m.update(t, t, &ap, true).setpoint, MissionSetpoint::Fly);
+        assert_eq!(
+            m.update(t, t, &ap, true, &DownInput::NONE).setpoint,
+            MissionSetpoint::Fly
+        );
         // Then End (in the air: the land detector says flying): level out on reduced thrust,
-        // then idle and disarm once on the ground
-        ap.landed_on_ground = false;
+        // then idle and disarm once PX4's fresh land detector says on the ground
+        let air = DownInput {
+            land_detector: LandDetector::InAir,
+            ..DownInput::NONE
+        };
         m.end_flight(t);
-        let s = m.update(t + 0.01, t, &ap, true);
+        let s = m.update(t + 0.01, t, &ap, true, &air);
         assert!(matches!(s.setpoint, MissionSetpoint::Level { thrust_norm } if thrust_norm > 0.0));
-        ap.landed_on_ground = true;
-        let s = m.update(t + 0.02, t, &ap, true);
+        let landed = DownInput {
+            land_detector: LandDetector::OnGround,
+            ..DownInput::NONE
+        };
+        let s = m.update(t + 0.02, t, &ap, true, &landed);
         assert_eq!(s.setpoint, MissionSetpoint::Idle);
         assert_eq!(s.command, Some(MissionCommand::Disarm { force: false }));
+        // Not again within the ack timeout
+        assert_eq!(m.update(t + 0.03, t, &ap, true, &landed).command, None);
         heard(&mut ap, t + 0.5, false, 6 << 16);
-        let s = m.update(t + 0.5, t, &ap, true);
+        let s = m.update(t + 0.5, t, &ap, true, &landed);
         assert_eq!(s.end, Some(MissionEnd::Landed));
         assert_eq!(m.phase(), MissionPhase::Done);
+    }
+
+    fn ending(p: &Params) -> (Mission, AutopilotState) {
+        let mut m = Mission::new(p);
+        let mut ap = AutopilotState::new(None);
+        heard(&mut ap, 0.0, true, 6 << 16);
+        m.phase = MissionPhase::Flying;
+        m.end_flight(0.0);
+        (m, ap)
+    }
+
+    #[test]
+    fn given_end_on_a_moving_deck_when_the_tag_shows_rest_then_a_forced_disarm_after_the_rest_time()
+    {
+        // Given End with PX4's land detector saying in the air (the deck moves at 5 m/s)
+        let p = params();
+        let (mut m, ap) = ending(&p);
+        let a = &p.app;
+        let on_deck = DownInput {
+            land_detector: LandDetector::InAir,
+            vision_height_above_deck_m: Some(0.05),
+            v_down_mps: 0.02,
+        };
+        // While settling: no disarm, whatever the tag says
+        assert_eq!(m.update(0.01, 0.0, &ap, true, &on_deck).command, None);
+        // On idle, at rest: nothing before end_rest_s, then a forced disarm, said once
+        let t_idle = a.end_settle_s + 0.01;
+        let s = m.update(t_idle, 0.0, &ap, true, &on_deck);
+        assert_eq!((s.setpoint, s.command), (MissionSetpoint::Idle, None));
+        let t = t_idle + a.end_rest_s + 0.01;
+        let s = m.update(t, 0.0, &ap, true, &on_deck);
+        assert_eq!(s.command, Some(MissionCommand::Disarm { force: true }));
+        assert!(s.events[0].1.contains("at rest"), "{:?}", s.events);
+    }
+
+    #[test]
+    fn given_end_without_evidence_then_never_a_disarm_and_auto_land_after_the_timeout() {
+        let p = params();
+        let a = p.app.clone();
+        for (what, down) in [
+            ("nothing known (no land detector, no tag)", DownInput::NONE),
+            (
+                "a stale or in-air land detector and a tag 0.6 m above the deck",
+                DownInput {
+                    land_detector: LandDetector::InAir,
+                    vision_height_above_deck_m: Some(0.6),
+                    v_down_mps: 0.0,
+                },
+            ),
+            (
+                "the tag low but the vehicle still sinking fast",
+                DownInput {
+                    land_detector: LandDetector::Unknown,
+                    vision_height_above_deck_m: Some(0.1),
+                    v_down_mps: 0.8,
+                },
+            ),
+        ] {
+            let (mut m, mut ap) = ending(&p);
+            let mut t = 0.0;
+            while t < a.disarm_timeout_s - 0.05 {
+                t += 0.02;
+                heard(&mut ap, t, true, 6 << 16);
+                let s = m.update(t, t, &ap, true, &down);
+                assert_eq!(s.command, None, "{what}: no disarm at {t}");
+            }
+            // After the timeout: hand back to AUTO.LAND (whatever app.failsafe_action says)
+            let s = m.update(t + 0.05, t, &ap, true, &down);
+            assert!(
+                s.events.iter().any(|e| e.1.contains("no evidence")),
+                "{what}: {:?}",
+                s.events
+            );
+            let s = m.update(t + 0.1, t, &ap, true, &down);
+            assert_eq!(
+                s.command,
+                Some(MissionCommand::SetAuto {
+                    sub_mode: PX4_AUTO_SUB_LAND
+                }),
+                "{what}"
+            );
+        }
     }
 
     #[test]
@@ -626,21 +820,24 @@ mod tests {
         m.phase = MissionPhase::Flying;
         // When the heartbeat is older than the timeout
         let t = p.app.heartbeat_timeout_s + 0.1;
-        let s = m.update(t, t, &ap, true);
+        let s = m.update(t, t, &ap, true, &DownInput::NONE);
         // Then it says so and asks for the AUTO mode of app.failsafe_action
         assert_eq!(s.events[0].0, "failsafe");
         assert!(matches!(m.phase(), MissionPhase::HandingBack { .. }));
-        let s = m.update(t + 0.02, t, &ap, true);
+        let s = m.update(t + 0.02, t, &ap, true, &DownInput::NONE);
         let want = match p.app.failsafe_action {
             FailsafeAction::Hold => PX4_AUTO_SUB_LOITER,
             FailsafeAction::Land => PX4_AUTO_SUB_LAND,
         };
         assert_eq!(s.command, Some(MissionCommand::SetAuto { sub_mode: want }));
         // Not again before the ack timeout; done once the autopilot reports AUTO
-        assert_eq!(m.update(t + 0.03, t, &ap, true).command, None);
+        assert_eq!(
+            m.update(t + 0.03, t, &ap, true, &DownInput::NONE).command,
+            None
+        );
         let custom = (u32::from(want) << 24) | (u32::from(PX4_MAIN_MODE_AUTO) << 16);
         heard(&mut ap, t + 0.1, true, custom);
-        let s = m.update(t + 0.1, t, &ap, true);
+        let s = m.update(t + 0.1, t, &ap, true, &DownInput::NONE);
         assert!(
             matches!(s.end, Some(MissionEnd::HandedBack { ref reason }) if reason.contains("heartbeat"))
         );
@@ -661,10 +858,13 @@ mod tests {
             let mut ap = AutopilotState::new(None);
             heard(&mut ap, 0.0, true, 6 << 16);
             m.phase = MissionPhase::Flying;
-            assert_eq!(m.update(0.1, 0.1, &ap, true).setpoint, MissionSetpoint::Fly);
+            assert_eq!(
+                m.update(0.1, 0.1, &ap, true, &DownInput::NONE).setpoint,
+                MissionSetpoint::Fly
+            );
             // When a HEARTBEAT shows a mode (or a disarm) the app did not ask for
             heard(&mut ap, 0.2, armed, mode);
-            let s = m.update(0.21, 0.21, &ap, true);
+            let s = m.update(0.21, 0.21, &ap, true, &DownInput::NONE);
             // Then it stops streaming, sends nothing, and ends as taken over, saying what PX4 did
             assert_eq!(s.setpoint, MissionSetpoint::None);
             assert_eq!(s.command, None);
@@ -676,7 +876,7 @@ mod tests {
             assert_eq!(m.phase(), MissionPhase::Done);
             // And never asks for anything again (no OFFBOARD, no hand-back)
             heard(&mut ap, 1.0, true, 6 << 16);
-            let s = m.update(1.0, 1.0, &ap, true);
+            let s = m.update(1.0, 1.0, &ap, true, &DownInput::NONE);
             assert_eq!((s.setpoint, s.command), (MissionSetpoint::None, None));
             assert_eq!(m.hand_back(1.1, "late".into()), None);
         }
@@ -692,7 +892,7 @@ mod tests {
         m.end_flight(0.0);
         // A pilot switch to POSCTL while still armed after End: taken over
         heard(&mut ap, 0.1, true, 3 << 16);
-        let s = m.update(0.1, 0.1, &ap, true);
+        let s = m.update(0.1, 0.1, &ap, true, &DownInput::NONE);
         assert!(
             matches!(s.end, Some(MissionEnd::TakenOver { .. })),
             "{:?}",
@@ -718,11 +918,16 @@ mod tests {
             &MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA::default()),
         );
         // Then it waits, says why once, and streams nothing
-        let s = m.update(0.1, 0.1, &ap, true);
+        let s = m.update(0.1, 0.1, &ap, true, &DownInput::NONE);
         assert_eq!(m.phase(), MissionPhase::WaitAutopilot);
         assert_eq!(s.setpoint, MissionSetpoint::None);
         assert!(s.events[0].1.contains("MAV_STATE_UNINIT"), "{:?}", s.events);
-        assert!(m.update(0.2, 0.2, &ap, true).events.is_empty(), "said once");
+        assert!(
+            m.update(0.2, 0.2, &ap, true, &DownInput::NONE)
+                .events
+                .is_empty(),
+            "said once"
+        );
         // A failing pre-arm check (SYS_STATUS) keeps it waiting even in STANDBY
         let prearm = c::MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK;
         ap.system_status = c::MavState::MAV_STATE_STANDBY;
@@ -734,7 +939,7 @@ mod tests {
             }),
         );
         assert_eq!(ap.prearm_ok, Some(false));
-        m.update(0.3, 0.3, &ap, true);
+        m.update(0.3, 0.3, &ap, true, &DownInput::NONE);
         assert_eq!(m.phase(), MissionPhase::WaitAutopilot);
         // When the checks pass, the handshake starts
         ap.on_message(
@@ -745,7 +950,7 @@ mod tests {
                 ..Default::default()
             }),
         );
-        let s = m.update(0.4, 0.4, &ap, true);
+        let s = m.update(0.4, 0.4, &ap, true, &DownInput::NONE);
         assert_eq!(m.phase(), MissionPhase::Handshake);
         assert!(s.events[0].1.contains("ready"), "{:?}", s.events);
     }

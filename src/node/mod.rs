@@ -23,6 +23,7 @@ pub mod clock;
 pub mod handshake;
 pub mod link;
 pub mod mission;
+pub mod rates;
 pub mod telemetry;
 
 use crate::estimation::{MeasurementSource, PlatformEstimate, PlatformMeasurement, UpdateOutcome};
@@ -35,18 +36,19 @@ use crate::log::records::{
 };
 use crate::params::{ControllerVariant, Params};
 use crate::planning::Objective;
-use crate::vision::{PoseHistory, VehiclePose};
-use autopilot::{origin_requests, AutopilotEvent, AutopilotState};
+use crate::vision::{PlatformPrior, PoseHistory, VehiclePose};
+use autopilot::{origin_requests, AutopilotEvent, AutopilotState, LandDetector};
 use clock::AutopilotClock;
 use handshake::AckResult;
 use link::{classify, Sender};
 use mavlink::dialects::common::{self as c, MavMessage};
 use mavlink::MavHeader;
 use mission::{
-    command_message, level_attitude_at_yaw, settle_attitude, Mission, MissionEnd, MissionPhase,
-    MissionSetpoint,
+    command_message, level_attitude_at_yaw, settle_attitude, DownInput, Mission, MissionEnd,
+    MissionPhase, MissionSetpoint,
 };
 use nalgebra::{UnitQuaternion, Vector3};
+use rates::RateMonitor;
 use serde::Serialize;
 
 /// How the node maps the shell's clock to the autopilot's time base.
@@ -202,6 +204,13 @@ pub struct CompanionNode {
     /// Build log records (off in campaigns: nothing reads them).
     records: bool,
     status: NodeStatus,
+    /// The telemetry rates asked for and watched.
+    rates: RateMonitor,
+    /// The newest tag measurement's height of the vehicle above the deck: (autopilot time of
+    /// the exposure, height of the centre of mass, m).
+    vision_height: Option<(f64, f64)>,
+    /// The deck height measured from the tag was logged.
+    deck_said: bool,
 }
 
 /// PX4's hover thrust parameter.
@@ -255,6 +264,9 @@ impl CompanionNode {
             first_tick_s: None,
             records,
             status: NodeStatus::default(),
+            rates: RateMonitor::new(&params.app),
+            vision_height: None,
+            deck_said: false,
             params: params.clone(),
         })
     }
@@ -279,6 +291,9 @@ impl CompanionNode {
         self.hover_requested_s = None;
         self.hover_from_autopilot = None;
         self.status = NodeStatus::default();
+        self.rates.reset();
+        self.vision_height = None;
+        self.deck_said = false;
     }
 
     /// Autopilot time at shell time `local_s` (None before the first stamped message on an
@@ -337,6 +352,13 @@ impl CompanionNode {
         self.lander.ekf().estimate_at(t_s)
     }
 
+    /// The view gate's prior at autopilot time `t_s`: the platform estimate there, with the
+    /// deck at its tag-measured height.
+    pub fn platform_prior_at(&self, t_s: f64) -> Option<PlatformPrior> {
+        self.platform_estimate_at(t_s)
+            .map(|e| PlatformPrior::from_estimate(&e, self.lander.deck().height_m()))
+    }
+
     /// Counters and the app's view of the flight.
     pub fn status(&self) -> &NodeStatus {
         &self.status
@@ -374,6 +396,8 @@ impl CompanionNode {
     }
 
     fn on_autopilot(&mut self, local_s: f64, msg: &MavMessage, out: &mut NodeOutput) {
+        self.rates
+            .on_message(local_s, mavlink::Message::message_id(msg));
         if let MavMessage::PARAM_VALUE(p) = msg {
             if p.param_id.to_str().is_ok_and(|id| id == HOVER_PARAM) {
                 self.on_hover_param(local_s, f64::from(p.param_value), out);
@@ -527,6 +551,14 @@ impl CompanionNode {
     /// A bundle measurement from the camera pipeline (autopilot time inside).
     pub fn on_vision(&mut self, measurement: PlatformMeasurement) {
         self.status.vision_measurements += 1;
+        if let (Some(p_d_m), Ok(pose)) = (measurement.p_d_m, self.poses.at(measurement.t_s)) {
+            // The pipeline put the deck at the vehicle's pose plus the tag's relative position:
+            // their difference is the tag-measured height, whatever the local frame's offset.
+            let newer = self.vision_height.is_none_or(|(t, _)| measurement.t_s >= t);
+            if newer {
+                self.vision_height = Some((measurement.t_s, p_d_m - pose.p_ned_m.z));
+            }
+        }
         self.pending.push(measurement);
     }
 
@@ -598,12 +630,18 @@ impl CompanionNode {
             out.messages.extend(origin_requests(ap_sysid));
         }
         self.request_hover_param(local_s, out);
+        let rs = self.rates.update(local_s, ready);
+        out.messages.extend(rs.requests);
+        for text in rs.events {
+            self.event(now, "rates", text, out);
+        }
         if self.mission.phase() == MissionPhase::Handshake {
             // The platform estimate follows the ground vehicle's GPS before the flight.
             self.lander.observe_gps(now, &mut self.pending);
             self.record_outcomes(now, out);
         }
-        let step = self.mission.update(local_s, now, &self.ap, true);
+        let down = self.down_input(local_s, now);
+        let step = self.mission.update(local_s, now, &self.ap, true, &down);
         for (kind, text) in step.events {
             self.event(now, kind, text, out);
         }
@@ -631,6 +669,25 @@ impl CompanionNode {
             self.status.end = Some(end);
         }
         self.heartbeat(local_s, out);
+    }
+
+    /// PX4's land detector at shell time `local_s` (unknown when stale).
+    fn land_detector(&self, local_s: f64) -> LandDetector {
+        self.ap
+            .land_detector(local_s, self.params.app.land_state_max_age_s)
+    }
+
+    /// What End may disarm on at shell time `local_s` (autopilot time `now`).
+    fn down_input(&self, local_s: f64, now: f64) -> DownInput {
+        let max_age = self.params.app.end_vision_max_age_s;
+        DownInput {
+            land_detector: self.land_detector(local_s),
+            vision_height_above_deck_m: self
+                .vision_height
+                .filter(|(t, _)| now - t <= max_age)
+                .map(|(_, h)| h),
+            v_down_mps: self.ap.vehicle.v_ned_mps.z,
+        }
     }
 
     /// The wait and flight limits ([`NodeLimits`]).
@@ -666,6 +723,25 @@ impl CompanionNode {
         }
     }
 
+    /// Logs once the deck height the tag measured, against the params file's.
+    fn say_deck(&mut self, now: f64, out: &mut NodeOutput) {
+        let d = self.lander.deck().status();
+        if self.deck_said || d.measurements < 10 {
+            return;
+        }
+        self.deck_said = true;
+        let text = format!(
+            "deck height {:.3} +- {:.3} m in the autopilot's frame from {} tag poses (params \
+             file: {:.3} m, offset {:+.3} m)",
+            d.height_m,
+            d.sigma_m,
+            d.measurements,
+            self.params.platform.deck_height_m,
+            d.offset_from_params_m
+        );
+        self.event(now, "deck", text, out);
+    }
+
     /// Records the core's measurement outcomes of the last fusion.
     fn record_outcomes(&mut self, now: f64, out: &mut NodeOutput) {
         if !self.records {
@@ -698,19 +774,21 @@ impl CompanionNode {
     }
 
     fn fly_tick(&mut self, local_s: f64, now: f64, out: &mut NodeOutput) {
-        let vehicle = self.ap.vehicle.state();
+        let vehicle = self.ap.vehicle.state_at(now);
+        let autopilot_landed = self.land_detector(local_s) == LandDetector::OnGround;
         let measurements = std::mem::take(&mut self.pending);
         let o = self.lander.update(
             now,
             &LanderInput {
                 vehicle,
                 measurements: &measurements,
-                autopilot_landed: self.ap.landed_on_ground,
+                autopilot_landed,
             },
         );
         self.pending = measurements;
         self.pending.clear();
         self.record_outcomes(now, out);
+        self.say_deck(now, out);
         let vision_fused = self
             .lander
             .last_outcomes()

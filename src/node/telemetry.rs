@@ -104,11 +104,16 @@ impl VehicleTelemetry {
         }
     }
 
-    /// The state for the flight core (time of the position), once a position arrived.
-    pub fn state(&self) -> Option<VehicleState> {
-        self.has_position().then_some(VehicleState {
+    /// The state for the flight core at autopilot time `now_s`, once a position arrived: the
+    /// position propagated from its message to `now_s` with the reported velocity, by at most
+    /// [`MAX_CARRY_S`] (PX4 streams it at 29-50 Hz, the control loop runs at its own rate:
+    /// without it the controller sees a position up to a period old, 3.5 cm at 1 m/s and 29 Hz);
+    /// `t_s` stays the message's time, so that a stopped stream is still seen as stale.
+    pub fn state_at(&self, now_s: f64) -> Option<VehicleState> {
+        let dt = (now_s - self.t_pos_s).clamp(0.0, MAX_CARRY_S);
+        self.has_position().then(|| VehicleState {
             t_s: self.t_pos_s,
-            p_ned_m: self.p_ned_m,
+            p_ned_m: self.p_ned_m + self.v_ned_mps * dt,
             v_ned_mps: self.v_ned_mps,
             q_ned_frd: self.q_ned_frd,
         })
@@ -118,6 +123,22 @@ impl VehicleTelemetry {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn given_a_position_then_the_state_is_propagated_to_the_tick_but_not_beyond_the_carry() {
+        // Given a position at 1.000 s, 1 m/s north
+        let mut t = VehicleTelemetry::default();
+        assert!(t.state_at(1.0).is_none());
+        t.on_local_position(&pos(1000, 2.0, 1.0));
+        // At a tick 30 ms later: 3 cm further, still dated by the message
+        let s = t.state_at(1.03).expect("state");
+        assert!((s.p_ned_m.x - 2.03).abs() < 1e-6 && s.t_s == 1.0);
+        // Long after (the stream stopped): carried at most MAX_CARRY_S, and stale by its time
+        let s = t.state_at(5.0).expect("state");
+        assert!((s.p_ned_m.x - (2.0 + MAX_CARRY_S)).abs() < 1e-6 && s.t_s == 1.0);
+        // A tick before the message (clock jitter): not propagated backwards
+        assert!((t.state_at(0.99).expect("state").p_ned_m.x - 2.0).abs() < 1e-9);
+    }
 
     fn pos(t_ms: u32, x: f32, vx: f32) -> LOCAL_POSITION_NED_DATA {
         LOCAL_POSITION_NED_DATA {
@@ -152,7 +173,7 @@ mod tests {
         assert!((p.t_s - 1.02).abs() < 1e-9);
         assert!((p.p_ned_m.x - 5.04).abs() < 1e-6, "{}", p.p_ned_m.x);
         // and the core's state keeps the position's own time.
-        assert_eq!(t.state().unwrap().t_s, 1.0);
+        assert_eq!(t.state_at(1.0).unwrap().t_s, 1.0);
     }
 
     #[test]

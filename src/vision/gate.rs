@@ -50,12 +50,15 @@ pub struct PlatformPrior {
     pub sigma_pos_m: f64,
     /// 1-sigma of the heading, rad.
     pub sigma_heading_rad: f64,
+    /// Deck height above the local origin (the tag-measured one in flight), m.
+    pub deck_height_m: f64,
 }
 
 impl PlatformPrior {
-    /// The gate's view of an EKF estimate.
-    pub fn from_estimate(e: &PlatformEstimate) -> Self {
+    /// The gate's view of an EKF estimate with the deck at `deck_height_m`.
+    pub fn from_estimate(e: &PlatformEstimate, deck_height_m: f64) -> Self {
         Self {
+            deck_height_m,
             t_s: e.t_s,
             p_ne_m: e.state.p_ne_m,
             speed_mps: e.state.speed_mps,
@@ -101,7 +104,6 @@ pub struct ViewGate {
     min_sigma_pos_m: f64,
     min_sigma_heading_rad: f64,
     max_range_m: f64,
-    deck_height_m: f64,
     /// Bundle centre B in the platform frame, m.
     b_plat_m: Vector3<f64>,
     /// Farthest tag corner from B, m.
@@ -148,7 +150,6 @@ impl ViewGate {
             min_sigma_pos_m: v.gate_min_sigma_pos_m,
             min_sigma_heading_rad: v.gate_min_sigma_heading_rad,
             max_range_m: c.fx_px.max(c.fy_px) * s_max / v.gate_min_tag_px,
-            deck_height_m: params.platform.deck_height_m,
             b_plat_m,
             radius_m,
             extrinsic: CameraExtrinsic::new(c),
@@ -201,7 +202,7 @@ impl ViewGate {
         let p = Vector3::new(
             prior.p_ne_m.x + prior.speed_mps * dt * cos_h,
             prior.p_ne_m.y + prior.speed_mps * dt * sin_h,
-            -self.deck_height_m,
+            -prior.deck_height_m,
         );
         let rot = |q: &Vector3<f64>| {
             Vector3::new(cos_h * q.x - sin_h * q.y, sin_h * q.x + cos_h * q.y, q.z)
@@ -286,6 +287,7 @@ mod tests {
 
     fn prior(sigma_pos_m: f64, sigma_heading_rad: f64) -> PlatformPrior {
         PlatformPrior {
+            deck_height_m: params().platform.deck_height_m,
             t_s: 0.0,
             p_ne_m: Vector2::zeros(),
             speed_mps: 0.0,

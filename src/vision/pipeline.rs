@@ -718,7 +718,7 @@ impl VisionPipeline {
         };
         let r_ned_cam = vehicle.q_ned_frd.to_rotation_matrix() * self.extrinsic.r_frd_cam;
         let heading_rad = heading_of(&c.r_ned_platform);
-        let (cov_p_m2, var_heading_rad2) = measurement_covariance(
+        let (cov_p_m2, var_heading_rad2, var_d_m2) = measurement_covariance(
             &cov6,
             &c.pose,
             &r_ned_cam,
@@ -732,6 +732,8 @@ impl VisionPipeline {
             heading_rad: Some(heading_rad),
             cov_p_m2,
             var_heading_rad2,
+            p_d_m: Some(c.p_ned_m.z),
+            var_d_m2,
         };
         let fix = PlatformFix {
             p_ned_m: c.p_ned_m,
@@ -758,11 +760,20 @@ fn merge_measurements(
     let heading_rad = wrap_pi(f1.heading_rad + half_split);
     let var_heading_rad2 =
         (m1.var_heading_rad2 + m2.var_heading_rad2) * 0.5 + half_split * half_split;
+    let (p_d_m, var_d_m2) = match (m1.p_d_m, m2.p_d_m) {
+        (Some(a), Some(b)) => (
+            Some(0.5 * (a + b)),
+            0.5 * (m1.var_d_m2 + m2.var_d_m2) + 0.25 * (b - a) * (b - a),
+        ),
+        _ => (m1.p_d_m, m1.var_d_m2),
+    };
     let m = PlatformMeasurement {
         p_ne_m: m1.p_ne_m + d * 0.5,
         heading_rad: Some(heading_rad),
         cov_p_m2,
         var_heading_rad2,
+        p_d_m,
+        var_d_m2,
         ..*m1
     };
     let fix = PlatformFix {
@@ -782,14 +793,14 @@ fn heading_of(r_ned_platform: &Rotation3<f64>) -> f64 {
 /// The measurement covariance (see the module documentation of [`crate::vision`]):
 /// PnP part `R Σt Rᵀ` (NE block) and `gᵀ Σr g` for the heading (g = ∂heading/∂rvec by central
 /// differences), plus the vehicle attitude uncertainty: `σatt² d² I` on the position and
-/// `σatt²` on the heading.
+/// `σatt²` on the heading; the down coordinate's variance is `(R Σt Rᵀ)_zz + σatt² d²`.
 fn measurement_covariance(
     cov6: &nalgebra::Matrix6<f64>,
     pose: &CameraPose,
     r_ned_cam: &Rotation3<f64>,
     range_m: f64,
     attitude_sigma_rad: f64,
-) -> (Matrix2<f64>, f64) {
+) -> (Matrix2<f64>, f64, f64) {
     let r = r_ned_cam.matrix();
     let cov_t: Matrix3<f64> = cov6.fixed_view::<3, 3>(3, 3).into_owned();
     let cov_ned = r * cov_t * r.transpose();
@@ -808,7 +819,8 @@ fn measurement_covariance(
     let var_h = (g.transpose() * cov_r * g)[(0, 0)] + att2;
     // Symmetrise against round-off.
     let cov_p = (cov_p + cov_p.transpose()) * 0.5;
-    (cov_p, var_h)
+    let var_d = cov_ned[(2, 2)] + att2 * range_m * range_m;
+    (cov_p, var_h, var_d)
 }
 
 /// The yaw-only attitude `q_ned_frd` of a level body heading `yaw_rad` (test and bench helper).
@@ -828,6 +840,8 @@ mod tests {
             heading_rad: Some(heading_rad),
             cov_p_m2: Matrix2::identity() * 1e-4,
             var_heading_rad2: 1e-4,
+            p_d_m: None,
+            var_d_m2: 0.0,
         };
         let fix = PlatformFix {
             p_ned_m: Vector3::new(p_ne_m.x, p_ne_m.y, -0.4),

@@ -22,7 +22,7 @@ use dynland::node::mission::{MissionEnd, MissionPhase};
 use dynland::node::{CompanionNode, NodeOutput, TimeBase};
 use dynland::params::{ControllerVariant, Params};
 use dynland::planning::Objective;
-use dynland::vision::{Frame, PlatformPrior, VisionError, VisionPipeline};
+use dynland::vision::{Frame, VisionError, VisionPipeline};
 use dynland_sitl::camera::{CameraConfig, CameraError, Renderer};
 use dynland_sitl::link::{encode_v2, parse_datagram as sim_parse};
 use dynland_sitl::px4::RoverConfig;
@@ -324,10 +324,7 @@ fn detect(
     frame.frame_id = p.due.frame_id;
     frame.t_exposure_s = p.due.t_s;
     let t_exp = p.due.t_s;
-    pipeline.set_prior(
-        node.platform_estimate_at(now)
-            .map(|e| PlatformPrior::from_estimate(&e)),
-    );
+    pipeline.set_prior(node.platform_prior_at(now));
     let searched = pipeline
         .gate_miss(frame.frame_id, t_exp, node.poses())
         .is_none();
