@@ -2,14 +2,17 @@
 repository. Skipped unless DYNLAND_PX4_DIR names a PX4 source tree with build/px4_sitl_default
 (see ../shared/px4-sitl/README.md; the start and stop scripts there are used).
 
-One flight with the shipped params and `--camera none`, a pymavlink ground vehicle
-(tests/interop/ground_vehicle.py) driving north at 1 m/s, and a passive listener on PX4's GCS
-port (14550) for its modes. Asserts: take-off; in Search, the height within 0.3 m of the Search
-height (mean) and the distance to the standoff point under 1 m (median) from 10 s to 40 s of
-Search; no failsafe before the ground vehicle's GPS stops; AUTO.LOITER within 4 s of the app's
-hand-back after the GPS stopped (and within 6 s of the last fix); PX4 still holding, armed and in
-the air, 5 s after the app exited. Uses PX4's own ports (14540, 14550): run it on a machine where
-no other PX4 runs.
+Two flights with the shipped params and `--camera none`, a pymavlink ground vehicle
+(tests/interop/ground_vehicle.py) and a passive listener on PX4's GCS port (14550) for its modes:
+1. The ground vehicle circles (radius 15 m at 1 m/s, inside the app's 60 m geofence) for 110 s.
+   Asserts: take-off; in Search, the height within 0.3 m of the Search height (mean) and the
+   distance to the standoff point within 1 m for 60 s (95 % of the samples from 10 s to 70 s of
+   Search); no failsafe for 90 s of Search, until the GPS stops; AUTO.LOITER within 4 s of the
+   app's hand-back (within 6 s of the last fix); PX4 still holding, armed, in the air, 5 s after
+   the app exited.
+2. SIGINT to the app 30 s into the flight: PX4 in AUTO.LOITER within 4 s, still holding (armed,
+   in the air) 5 s after the app exited.
+Uses PX4's own ports (14540, 14550): run it on a machine where no other PX4 runs.
 """
 import json
 import math
@@ -27,9 +30,13 @@ ROOT = Path(os.environ.get("DYNLAND_ROOT", Path(__file__).resolve().parents[2]))
 PX4_DIR = os.environ.get("DYNLAND_PX4_DIR")
 APP = ROOT / "target" / "release" / "dynland"
 SHARED = ROOT.parent / "shared" / "px4-sitl"
-# The ground vehicle drives straight north: after 55 s it is 49 m out, inside the app's 60 m
-# geofence (fsm.geofence_radius_m), which a longer straight drive would cross.
-GPS_FOR_S = 55.0
+# Flight 1: the ground vehicle circles (radius 15 m: at most 31 m from home, inside the app's
+# 60 m geofence, fsm.geofence_radius_m); Search starts about 15 s after the ground vehicle, so
+# 110 s of GPS leave more than 90 s of Search.
+GPS_FOR_S = 110.0
+CIRCLE_R_M = 15.0
+# Flight 2: SIGINT this long after the app starts.
+SIGINT_AFTER_S = 30.0
 
 
 class Gcs(threading.Thread):
@@ -57,8 +64,9 @@ class Gcs(threading.Thread):
                 self.z.append((t, msg.z))
 
 
-def follow_stats(log):
-    """(height above start samples, distances to the standoff) from 10 s to 40 s of Search."""
+def follow_stats(log, from_s=10.0, to_s=70.0):
+    """(FSM transitions, height above start samples, distances to the standoff) from `from_s` to
+    `to_s` of Search (the app's log: its vehicle state and platform estimate)."""
     from mcap.reader import make_reader
     import bisect
     veh, plat, fsm = [], [], []
@@ -73,7 +81,7 @@ def follow_stats(log):
     pt = [t for t, _ in plat]
     hs, ds = [], []
     for t, d in veh:
-        if not t_search + 10 <= t <= t_search + 40:
+        if not t_search + from_s <= t <= t_search + to_s:
             continue
         i = min(bisect.bisect_left(pt, t), len(plat) - 1)
         p = plat[i][1]
@@ -87,10 +95,19 @@ def follow_stats(log):
     return fsm, hs, ds
 
 
+def holding_after(gcs, t_exit):
+    """PX4 5 s after the app exited: every HEARTBEAT from 4 s on in AUTO.LOITER, armed, and the
+    vehicle in the air."""
+    late = [b for b in gcs.beats if b[0] > t_exit + 4.0]
+    zs = [z for t, z in gcs.z if t > t_exit + 4.0]
+    return late, zs
+
+
 @unittest.skipUnless(PX4_DIR, "set DYNLAND_PX4_DIR to a PX4 tree with build/px4_sitl_default "
                      "to fly real PX4 SITL (SIH); skipped")
 class Px4Sih(unittest.TestCase):
-    def test_shipped_params_fly_px4_sih_with_no_camera(self):
+    def start(self, rover_args):
+        """PX4 SIH (fresh), the GCS listener, the ground vehicle; returns (gcs, rover start)."""
         env = dict(os.environ, PX4_DIR=PX4_DIR)
         subprocess.run([str(SHARED / "start-sih"), "--fresh"], env=env, check=True)
         self.addCleanup(subprocess.run, [str(SHARED / "stop-sih")], env=env)
@@ -100,45 +117,73 @@ class Px4Sih(unittest.TestCase):
         self.addCleanup(gcs.join, 2.0)
         self.addCleanup(setattr, gcs, "stop", True)
         rover = subprocess.Popen([sys.executable, str(ROOT / "tests/interop/ground_vehicle.py"),
-                                  "--duration-s", str(GPS_FOR_S + 25), "--gps-for-s",
-                                  str(GPS_FOR_S)])
+                                  *rover_args])
         self.addCleanup(rover.wait)
         self.addCleanup(rover.kill)
-        t_rover = time.monotonic()
-        log = Path("/tmp") / f"dynland-px4-sih-{os.getpid()}.mcap"
-        app = subprocess.run(
-            [str(APP), "fly", "--params", str(ROOT / "params/default.toml"), "--camera", "none",
-             "--target-sysid", "2", "--time-limit-s", "150", "--wait-limit-s", "30",
-             "--log", str(log), "--json"],
-            cwd=ROOT, capture_output=True, text=True, timeout=200)
+        return gcs, time.monotonic()
+
+    def app_args(self, log):
+        return [str(APP), "fly", "--params", str(ROOT / "params/default.toml"), "--camera",
+                "none", "--target-sysid", "2", "--time-limit-s", "200", "--wait-limit-s", "30",
+                "--log", str(log), "--json"]
+
+    def test_shipped_params_follow_90_s_then_hand_back_on_gps_loss(self):
+        gcs, t_rover = self.start(["--duration-s", str(GPS_FOR_S + 30), "--gps-for-s",
+                                   str(GPS_FOR_S), "--circle-radius-m", str(CIRCLE_R_M)])
+        log = Path("/tmp") / f"dynland-px4-sih-{os.getpid()}-follow.mcap"
+        app = subprocess.run(self.app_args(log), cwd=ROOT, capture_output=True, text=True,
+                             timeout=260)
         t_exit = time.monotonic()
         report = json.loads(app.stdout.strip().splitlines()[-1])
         print(f"\n[px4] end {report['end']}, transitions {report['transitions']}")
         self.assertEqual(report["end"]["kind"], "handed_back", report)
         self.assertIn("no platform measurement", report["end"]["reason"])
-        fsm, hs, ds = follow_stats(log)
+        fsm, hs, ds = follow_stats(log, 10.0, 70.0)
         tos = [d["to"] for _, d in fsm]
         self.assertEqual(tos[0], "search", "took off")
         self.assertEqual(tos[1:], ["failsafe"], f"no other transition: {fsm}")
-        t_fail = fsm[1][0]
-        # The failsafe came after the GPS stopped (the app's clock: its log time).
+        search_for = fsm[1][0] - fsm[0][0]
+        print(f"[px4] Search for {search_for:.1f} s before the failsafe (GPS stopped)")
+        self.assertGreater(search_for, 90.0, "no failsafe for 90 s")
         hs_mean, ds_med = statistics.mean(hs), statistics.median(ds)
-        print(f"[px4] Search: height {hs_mean:.2f} +- {statistics.pstdev(hs):.2f} m, standoff "
-              f"distance median {ds_med:.2f} m, p95 {sorted(ds)[int(0.95 * len(ds))]:.2f} m")
+        ds_p95 = sorted(ds)[int(0.95 * len(ds))]
+        print(f"[px4] Search 10-70 s: height {hs_mean:.2f} +- {statistics.pstdev(hs):.2f} m, "
+              f"standoff distance median {ds_med:.2f} m, p95 {ds_p95:.2f} m, max {max(ds):.2f} m")
         search_h = 0.4 + 0.35  # platform.deck_height_m + planner.search_height_above_deck_m
         self.assertLess(abs(hs_mean - search_h), 0.3)
-        self.assertLess(ds_med, 1.0)
+        self.assertLess(ds_p95, 1.0)
         # PX4: AUTO.LOITER (main 4, sub 3) after the hand-back, within 6 s of the last fix.
         gps_end = t_rover + GPS_FOR_S
         loiter = [t for t, main, sub, armed in gcs.beats if t > gps_end and (main, sub) == (4, 3)]
         self.assertTrue(loiter, "PX4 reached AUTO.LOITER")
         print(f"[px4] AUTO.LOITER {loiter[0] - gps_end:.1f} s after the last GPS fix")
         self.assertLess(loiter[0] - gps_end, 6.0)
-        # Still holding 5 s after the app exited: armed, in AUTO.LOITER, in the air.
         time.sleep(5.0)
-        late = [b for b in gcs.beats if b[0] > t_exit + 4.0]
+        late, zs = holding_after(gcs, t_exit)
         self.assertTrue(late and all(b[1:] == (4, 3, True) for b in late), late)
-        zs = [z for t, z in gcs.z if t > t_exit + 4.0]
+        self.assertTrue(zs and max(zs) < -0.3, f"in the air: {zs[-3:]}")
+
+    def test_sigint_hands_back_and_px4_holds(self):
+        gcs, _ = self.start(["--duration-s", "90"])
+        log = Path("/tmp") / f"dynland-px4-sih-{os.getpid()}-sigint.mcap"
+        app = subprocess.Popen(self.app_args(log), cwd=ROOT, stdout=subprocess.PIPE, text=True)
+        self.addCleanup(app.kill)
+        time.sleep(SIGINT_AFTER_S)
+        t_int = time.monotonic()
+        app.send_signal(2)
+        out, _ = app.communicate(timeout=30)
+        t_exit = time.monotonic()
+        report = json.loads(out.strip().splitlines()[-1])
+        print(f"\n[px4] end {report['end']}, exit after {t_exit - t_int:.2f} s")
+        self.assertEqual(report["end"]["kind"], "handed_back", report)
+        self.assertIn("SIGINT", report["end"]["reason"])
+        loiter = [t for t, main, sub, armed in gcs.beats if t > t_int and (main, sub) == (4, 3)]
+        self.assertTrue(loiter, "PX4 reached AUTO.LOITER")
+        print(f"[px4] AUTO.LOITER {loiter[0] - t_int:.1f} s after SIGINT")
+        self.assertLess(loiter[0] - t_int, 4.0)
+        time.sleep(5.0)
+        late, zs = holding_after(gcs, t_exit)
+        self.assertTrue(late and all(b[1:] == (4, 3, True) for b in late), late)
         self.assertTrue(zs and max(zs) < -0.3, f"in the air: {zs[-3:]}")
 
 
