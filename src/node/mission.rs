@@ -40,6 +40,16 @@ pub enum MissionPhase {
     Done,
 }
 
+/// What End's disarm rested on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DisarmEvidence {
+    /// PX4's fresh land detector said on the ground (a plain disarm).
+    LandDetector,
+    /// The tag put the vehicle at rest on the deck on idle thrust (a forced disarm).
+    VisionAtRest,
+}
+
 /// What End's disarm may rest on, from the node each tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DownInput {
@@ -202,6 +212,8 @@ pub struct Mission {
     rest_since_s: Option<f64>,
     /// End: shell time of the last disarm request, s.
     disarm_sent_s: Option<f64>,
+    /// End: the evidence of the last disarm request.
+    disarm_evidence: Option<DisarmEvidence>,
 }
 
 impl Mission {
@@ -223,6 +235,7 @@ impl Mission {
             hand_back_sub: None,
             rest_since_s: None,
             disarm_sent_s: None,
+            disarm_evidence: None,
         }
     }
 
@@ -234,6 +247,11 @@ impl Mission {
     /// The hover thrust End's settle thrust is a fraction of (PX4's, or the in-flight estimate).
     pub fn set_hover_thrust(&mut self, hover_thrust_norm: f64) {
         self.hover_thrust_norm = hover_thrust_norm;
+    }
+
+    /// What End's (last) disarm request rested on.
+    pub fn disarm_evidence(&self) -> Option<DisarmEvidence> {
+        self.disarm_evidence
     }
 
     /// Shell time the flight started (the handshake completed), s.
@@ -475,13 +493,16 @@ impl Mission {
         let disarm = if settling {
             None
         } else if px4_landed {
-            Some((false, "PX4's land detector says landed".to_string()))
+            Some((
+                DisarmEvidence::LandDetector,
+                "PX4's land detector says landed".to_string(),
+            ))
         } else if at_rest && rested_s >= a.end_rest_s {
             // A moving deck: PX4's land detector may never say landed (it wants the vehicle
             // still in its local frame), and PX4 denies a plain disarm then. The tag says the
             // vehicle sits on the deck, on idle thrust: force it.
             Some((
-                true,
+                DisarmEvidence::VisionAtRest,
                 format!(
                     "the tag puts the vehicle {:.2} m above the deck, at rest for {rested_s:.2} s \
                      on idle thrust (PX4's land detector: {:?})",
@@ -496,12 +517,15 @@ impl Mission {
             .disarm_sent_s
             .is_none_or(|t| t_s - t >= a.command_ack_timeout_s);
         let has_evidence = disarm.is_some();
-        if let (Some((force, why)), true) = (disarm, resend) {
-            if self.disarm_sent_s.is_none() {
+        if let (Some((evidence, why)), true) = (disarm, resend) {
+            if self.disarm_evidence != Some(evidence) {
                 step.events.push(("end", format!("disarming: {why}")));
             }
             self.disarm_sent_s = Some(t_s);
-            step.command = Some(MissionCommand::Disarm { force });
+            self.disarm_evidence = Some(evidence);
+            step.command = Some(MissionCommand::Disarm {
+                force: evidence == DisarmEvidence::VisionAtRest,
+            });
         } else if !has_evidence && t_s - cut_s > a.disarm_timeout_s {
             let reason = format!(
                 "no evidence of being down {:.1} s after End (PX4's land detector: {:?}, tag \

@@ -44,8 +44,8 @@ use link::{classify, Sender};
 use mavlink::dialects::common::{self as c, MavMessage};
 use mavlink::MavHeader;
 use mission::{
-    command_message, level_attitude_at_yaw, settle_attitude, DownInput, Mission, MissionEnd,
-    MissionPhase, MissionSetpoint,
+    command_message, level_attitude_at_yaw, settle_attitude, DisarmEvidence, DownInput, Mission,
+    MissionEnd, MissionPhase, MissionSetpoint,
 };
 use nalgebra::{UnitQuaternion, Vector3};
 use rates::RateMonitor;
@@ -176,6 +176,10 @@ pub struct NodeStatus {
     /// How the mission ended, once it has.
     #[serde(skip)]
     pub end: Option<MissionEnd>,
+    /// What End's disarm rested on (PX4's land detector, or the tag at rest on the deck).
+    pub disarm_evidence: Option<DisarmEvidence>,
+    /// The deck height the tag poses measured in the local frame, m (None: not measured).
+    pub deck_height_m: Option<f64>,
     /// The platform estimate of the last flight tick.
     #[serde(skip)]
     pub last_platform: Option<PlatformEstimate>,
@@ -668,6 +672,9 @@ impl CompanionNode {
         if let Some(end) = step.end {
             self.status.end = Some(end);
         }
+        self.status.disarm_evidence = self.mission.disarm_evidence();
+        let deck = self.lander.deck();
+        self.status.deck_height_m = deck.measured().then(|| deck.height_m());
         self.heartbeat(local_s, out);
     }
 
