@@ -8,7 +8,7 @@ Two flights with the shipped params and `--camera none`, a pymavlink ground vehi
    Asserts: take-off; in Search, the height within 0.3 m of the Search height (mean) and the
    distance to the standoff point within 1 m for 60 s (95 % of the samples from 10 s to 70 s of
    Search); no failsafe for 90 s of Search, until the GPS stops; AUTO.LOITER within 4 s of the
-   app's hand-back (within 6 s of the last fix); PX4 still holding, armed, in the air, 5 s after
+   ground vehicle's last GPS fix; PX4 still holding, armed, in the air, 5 s after
    the app exited.
 2. SIGINT to the app 30 s into the flight: PX4 in AUTO.LOITER within 4 s, still holding (armed,
    in the air) 5 s after the app exited.
@@ -28,6 +28,8 @@ from pathlib import Path
 
 ROOT = Path(os.environ.get("DYNLAND_ROOT", Path(__file__).resolve().parents[2]))
 PX4_DIR = os.environ.get("DYNLAND_PX4_DIR")
+# Another params file to fly (default: the shipped params/default.toml).
+PARAMS = Path(os.environ.get("DYNLAND_PX4_PARAMS", ROOT / "params" / "default.toml"))
 APP = ROOT / "target" / "release" / "dynland"
 SHARED = ROOT.parent / "shared" / "px4-sitl"
 # Flight 1: the ground vehicle circles (radius 15 m: at most 31 m from home, inside the app's
@@ -123,7 +125,7 @@ class Px4Sih(unittest.TestCase):
         return gcs, time.monotonic()
 
     def app_args(self, log):
-        return [str(APP), "fly", "--params", str(ROOT / "params/default.toml"), "--camera",
+        return [str(APP), "fly", "--params", str(PARAMS), "--camera",
                 "none", "--target-sysid", "2", "--time-limit-s", "200", "--wait-limit-s", "30",
                 "--log", str(log), "--json"]
 
@@ -152,12 +154,12 @@ class Px4Sih(unittest.TestCase):
         search_h = 0.4 + 0.35  # platform.deck_height_m + planner.search_height_above_deck_m
         self.assertLess(abs(hs_mean - search_h), 0.3)
         self.assertLess(ds_p95, 1.0)
-        # PX4: AUTO.LOITER (main 4, sub 3) after the hand-back, within 6 s of the last fix.
+        # PX4: AUTO.LOITER (main 4, sub 3) after the hand-back, within 4 s of the last fix.
         gps_end = t_rover + GPS_FOR_S
         loiter = [t for t, main, sub, armed in gcs.beats if t > gps_end and (main, sub) == (4, 3)]
         self.assertTrue(loiter, "PX4 reached AUTO.LOITER")
         print(f"[px4] AUTO.LOITER {loiter[0] - gps_end:.1f} s after the last GPS fix")
-        self.assertLess(loiter[0] - gps_end, 6.0)
+        self.assertLess(loiter[0] - gps_end, 4.0)
         time.sleep(5.0)
         late, zs = holding_after(gcs, t_exit)
         self.assertTrue(late and all(b[1:] == (4, 3, True) for b in late), late)
