@@ -426,6 +426,7 @@ mod tests {
             paper_start_height_m: 1.0,
             mass_kg: 0.564,
             thrust_to_weight: 1.75,
+            thrust_to_weight_spread: 0.0,
             inertia_kgm2: [3e-3, 3e-3, 5e-3],
             rotor_offset_m: [0.1165, 0.0815],
             prop_radius_m: 0.0635,

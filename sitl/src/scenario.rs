@@ -48,6 +48,9 @@ pub struct Scenario {
     pub wind: WindConfig,
     /// Ground-vehicle GPS.
     pub gps: GpsConfig,
+    /// The emulated autopilot's deviations from the vehicle (`[autopilot]`); absent: none.
+    #[serde(default)]
+    pub autopilot: Option<AutopilotConfig>,
     /// The quad's camera (`[camera]`, the keys of a `--camera-config` file); absent: the
     /// default camera. A `--camera-config` file given to the simulator replaces it.
     #[serde(default)]
@@ -111,8 +114,12 @@ pub struct QuadConfig {
     pub paper_start_height_m: f64,
     /// Mass, kg.
     pub mass_kg: f64,
-    /// Maximum total thrust / weight.
+    /// Nominal maximum total thrust / weight (full battery, no load).
     pub thrust_to_weight: f64,
+    /// Seeded spread of the thrust-to-weight ratio: each world draws
+    /// `thrust_to_weight * (1 + u)`, u uniform in [-spread, spread] (fraction; 0: the nominal).
+    #[serde(default)]
+    pub thrust_to_weight_spread: f64,
     /// Principal moments of inertia about body x, y, z, kg m^2.
     pub inertia_kgm2: [f64; 3],
     /// Rotor centre offsets |x| (forward) and |y| (right) from the centre of mass in FRD, m.
@@ -315,6 +322,16 @@ pub struct GpsConfig {
     pub latency_s: f64,
 }
 
+/// How the emulated autopilot differs from the simulated vehicle (seeded per world).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AutopilotConfig {
+    /// Relative error of the MPC_THR_HOVER parameter the autopilot reports (PARAM_VALUE) against
+    /// the vehicle's true hover thrust at start: `true * (1 + u)`, u uniform in [-e, e]
+    /// (a PX4 whose hover-thrust estimate was saved at another battery state), fraction.
+    pub hover_param_error_frac: f64,
+}
+
 /// How an interval bound is checked.
 #[derive(Clone, Copy)]
 enum Bound {
@@ -472,6 +489,27 @@ impl Scenario {
         )?;
         check("quad.mass_kg", q.mass_kg, O(0.0), C(100.0))?;
         check("quad.thrust_to_weight", q.thrust_to_weight, O(1.0), C(10.0))?;
+        check(
+            "quad.thrust_to_weight_spread",
+            q.thrust_to_weight_spread,
+            C(0.0),
+            C(0.5),
+        )?;
+        if q.thrust_to_weight * (1.0 - q.thrust_to_weight_spread) <= 1.05 {
+            return Err(rule(
+                "quad.thrust_to_weight_spread",
+                q.thrust_to_weight_spread,
+                "small enough that thrust_to_weight * (1 - spread) > 1.05",
+            ));
+        }
+        if let Some(ap) = &self.autopilot {
+            check(
+                "autopilot.hover_param_error_frac",
+                ap.hover_param_error_frac,
+                C(0.0),
+                C(0.5),
+            )?;
+        }
         for (i, v) in q.inertia_kgm2.iter().enumerate() {
             check(&format!("quad.inertia_kgm2[{i}]"), *v, O(0.0), C(10.0))?;
         }

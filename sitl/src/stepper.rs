@@ -25,11 +25,13 @@ use crate::px4::{
 use crate::quad::AttitudeSetpoint;
 use crate::scenario::Scenario;
 use crate::view::{camera_poses, scene_of};
-use crate::world::{ContactState, World};
+use crate::world::{seeded_spread, ContactState, World};
 use crate::SitlError;
 use mavlink::dialects::common::MavMessage;
 use mavlink::MavHeader;
 use nalgebra::Vector3;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 
 /// Setup failures of a [`WorldStepper`].
 #[derive(Debug, thiserror::Error)]
@@ -53,7 +55,9 @@ pub enum StepperError {
 pub struct StepperConfig {
     /// The emulated autopilot.
     pub px4: Px4Config,
-    /// Use the world's hover thrust for the emulator's MPC_THR_HOVER (its own AUTO modes).
+    /// Use the world's hover thrust for the emulator's own AUTO modes (PX4's converged hover
+    /// estimate); MPC_THR_HOVER (PARAM_VALUE) is then that value with the scenario's seeded
+    /// `autopilot.hover_param_error_frac`, unless `px4.hover_param_norm` says what it is.
     pub px4_hover_from_world: bool,
     /// The ground vehicle's MAVLink side.
     pub rover: RoverConfig,
@@ -136,7 +140,20 @@ impl WorldStepper {
         let origin = world.geodetic_origin();
         let mut px4_cfg = cfg.px4;
         if cfg.px4_hover_from_world {
-            px4_cfg.hover_thrust_norm = world.hover_thrust_norm();
+            let hover = world.hover_thrust_norm();
+            px4_cfg.hover_thrust_norm = hover;
+            // MPC_THR_HOVER as saved by a PX4 at another battery state (stream 5), unless the
+            // shell says what it is.
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            rng.set_stream(5);
+            let err = scenario
+                .autopilot
+                .as_ref()
+                .map_or(0.0, |a| a.hover_param_error_frac);
+            let e = seeded_spread(&mut rng, err);
+            if px4_cfg.hover_param_norm.is_none() && err > 0.0 {
+                px4_cfg.hover_param_norm = Some((hover * (1.0 + e)).clamp(0.05, 0.95));
+            }
         }
         if cfg.rover.system_id == px4_cfg.system_id {
             return Err(StepperError::SameSystemId(cfg.rover.system_id));

@@ -1,7 +1,7 @@
 //! The steppable world: quadrotor + ground vehicle with its platform + wind + GPS + outcome.
 
 use nalgebra::{UnitQuaternion, Vector2, Vector3, Vector4};
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::error::{ScenarioError, SitlError};
@@ -134,6 +134,13 @@ fn tilt_of(q: &UnitQuaternion<f64>) -> f64 {
     z.z.clamp(-1.0, 1.0).acos()
 }
 
+/// `u * spread` with u uniform in [-1, 1] (always one draw, so that the stream does not depend
+/// on the spread).
+pub(crate) fn seeded_spread(rng: &mut ChaCha8Rng, spread: f64) -> f64 {
+    let u: f64 = rng.random_range(-1.0..=1.0);
+    u * spread
+}
+
 impl World {
     /// A world at t = 0: the quad disarmed on the ground at its start point, the ground vehicle at
     /// rest at its start pose. `seed` drives every random number (turbulence, GPS noise).
@@ -144,7 +151,13 @@ impl World {
                 source,
             })
         })?;
-        let model = QuadModel::new(&scenario.quad)?;
+        // The vehicle as built: its thrust-to-weight drawn around the nominal (stream 3).
+        let mut rng_vehicle = ChaCha8Rng::seed_from_u64(seed);
+        rng_vehicle.set_stream(3);
+        let mut quad_cfg = scenario.quad.clone();
+        quad_cfg.thrust_to_weight *=
+            1.0 + seeded_spread(&mut rng_vehicle, quad_cfg.thrust_to_weight_spread);
+        let model = QuadModel::new(&quad_cfg)?;
         let mut rng_wind = ChaCha8Rng::seed_from_u64(seed);
         rng_wind.set_stream(1);
         let mut rng_gps = ChaCha8Rng::seed_from_u64(seed);
@@ -201,6 +214,11 @@ impl World {
     /// The derived quadrotor model.
     pub fn quad_model(&self) -> &QuadModel {
         &self.model
+    }
+
+    /// The vehicle's thrust-to-weight ratio as drawn for this seed (full battery, no load).
+    pub fn thrust_to_weight(&self) -> f64 {
+        self.model.thrust_max_n / (self.model.mass_kg * GRAVITY_MPS2)
     }
 
     /// Normalised collective thrust that balances the weight (1 / thrust_to_weight).

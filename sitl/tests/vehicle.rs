@@ -1,0 +1,118 @@
+//! The vehicle as built differs from the app's defaults and from seed to seed: thrust-to-weight
+//! around each scenario's nominal, and the autopilot's MPC_THR_HOVER off the true hover thrust.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+mod common;
+
+use dynland_sitl::px4::Px4Config;
+use dynland_sitl::{StepperConfig, World, WorldStepper};
+
+/// The app's default hover thrust (thrust_to_weight 1.75).
+const APP_DEFAULT_HOVER: f64 = 1.0 / 1.75;
+
+fn stepper(name: &str, seed: u64, hover_param: Option<f64>) -> WorldStepper {
+    let cfg = StepperConfig {
+        px4: Px4Config {
+            hover_param_norm: hover_param,
+            ..Px4Config::default()
+        },
+        camera: None,
+        ..StepperConfig::default()
+    };
+    WorldStepper::new(&common::scenario(name), seed, &cfg).unwrap()
+}
+
+/// Given the three shipped scenarios, when worlds are built for seeds 0..200, then each
+/// thrust-to-weight stays within the nominal +-spread, the draws spread over most of that band,
+/// their mean is the nominal (within 2 %), and the mean hover thrust is not the app's default.
+#[test]
+fn thrust_to_weight_is_drawn_around_each_scenarios_nominal() {
+    for name in ["moving", "static", "truck"] {
+        let s = common::scenario(name);
+        let nominal = s.quad.thrust_to_weight;
+        let spread = s.quad.thrust_to_weight_spread;
+        assert!(spread > 0.0, "{name}: a spread is configured");
+        let draws: Vec<f64> = (0..200)
+            .map(|seed| World::new(&s, seed).unwrap().thrust_to_weight())
+            .collect();
+        let (lo, hi) = draws
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
+        assert!(lo >= nominal * (1.0 - spread) - 1e-12, "{name}: {lo}");
+        assert!(hi <= nominal * (1.0 + spread) + 1e-12, "{name}: {hi}");
+        assert!(hi - lo > 1.5 * spread * nominal, "{name}: {lo}..{hi}");
+        let mean = draws.iter().sum::<f64>() / draws.len() as f64;
+        assert!((mean / nominal - 1.0).abs() < 0.02, "{name}: mean {mean}");
+        let mean_hover = draws.iter().map(|t| 1.0 / t).sum::<f64>() / draws.len() as f64;
+        assert!(
+            (mean_hover - APP_DEFAULT_HOVER).abs() > 0.03,
+            "{name}: mean hover {mean_hover} vs the app's {APP_DEFAULT_HOVER}"
+        );
+    }
+}
+
+/// Given one seed, when the world is built twice, then the vehicle is the same; given another
+/// seed, it differs.
+#[test]
+fn the_vehicle_is_a_function_of_the_seed() {
+    let s = common::scenario("moving");
+    let a = World::new(&s, 7).unwrap().thrust_to_weight();
+    let b = World::new(&s, 7).unwrap().thrust_to_weight();
+    let c = World::new(&s, 8).unwrap().thrust_to_weight();
+    assert_eq!(a.to_bits(), b.to_bits());
+    assert_ne!(a.to_bits(), c.to_bits());
+}
+
+/// Given the moving scenario (hover_param_error_frac 0.08), when steppers are built for seeds
+/// 0..100, then the emulated PX4 flies with the true hover thrust but reports an MPC_THR_HOVER
+/// within +-8 % of it, different from it, both above and below it over the seeds; and when the
+/// shell gives a value (campaign --px4-hover-param), that value is reported.
+#[test]
+fn mpc_thr_hover_is_the_true_hover_thrust_with_a_seeded_error_unless_overridden() {
+    let err = common::scenario("moving")
+        .autopilot
+        .expect("[autopilot]")
+        .hover_param_error_frac;
+    let (mut above, mut below) = (0, 0);
+    for seed in 0..100 {
+        let st = stepper("moving", seed, None);
+        let truth = st.world().hover_thrust_norm();
+        let cfg = st.px4().config();
+        assert_eq!(cfg.hover_thrust_norm, truth);
+        let reported = cfg.hover_param_norm.expect("an MPC_THR_HOVER of its own");
+        let rel = reported / truth - 1.0;
+        assert!(rel.abs() <= err + 1e-12, "seed {seed}: {rel}");
+        assert!(rel != 0.0, "seed {seed}");
+        if rel > 0.0 {
+            above += 1;
+        } else {
+            below += 1;
+        }
+    }
+    assert!(above > 20 && below > 20, "{above} above, {below} below");
+    let st = stepper("moving", 3, Some(0.5));
+    assert_eq!(st.px4().config().hover_param_norm, Some(0.5));
+}
+
+/// Given a scenario whose spread is out of range, or so wide that a draw could not lift the
+/// vehicle, or an MPC_THR_HOVER error out of range, when it is validated, then the error names
+/// the key, the value and the allowed range.
+#[test]
+fn vehicle_spreads_are_range_checked() {
+    let mut s = common::scenario("static");
+    s.quad.thrust_to_weight_spread = 0.6;
+    let e = s.validate().unwrap_err();
+    assert_eq!(e.key, "quad.thrust_to_weight_spread");
+    assert!(e.allowed.contains("0.5"), "{e}");
+    let mut s = common::scenario("static");
+    s.quad.thrust_to_weight = 1.1;
+    s.quad.thrust_to_weight_spread = 0.1;
+    let e = s.validate().unwrap_err();
+    assert_eq!(e.key, "quad.thrust_to_weight_spread");
+    let mut s = common::scenario("static");
+    if let Some(a) = s.autopilot.as_mut() {
+        a.hover_param_error_frac = -0.1;
+    }
+    let e = s.validate().unwrap_err();
+    assert_eq!(e.key, "autopilot.hover_param_error_frac");
+    assert!(e.value.contains("-0.1"), "{e}");
+}
