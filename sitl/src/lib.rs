@@ -25,8 +25,11 @@
 //! - Contact: flat ground at z = 0 and the deck; while resting the quad is held level (friction
 //!   holds it, no sinking), on the deck it rides along rigidly; it lifts off when the total
 //!   thrust exceeds the weight. Plate collision: 21 points on the rotor discs crossing the plate.
+//! - Battery ([`battery`]): a seeded initial state of charge, drained with the flight; the
+//!   thrust at a given command scales with the square of the loaded voltage.
 //! - Outcome: latched at the first event; a crash disarms the motors.
 
+pub mod battery;
 pub mod camera;
 pub mod error;
 pub mod geo;

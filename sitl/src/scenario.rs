@@ -48,6 +48,9 @@ pub struct Scenario {
     pub wind: WindConfig,
     /// Ground-vehicle GPS.
     pub gps: GpsConfig,
+    /// The flight battery (`[battery]`); absent: an ideal one (thrust never sags).
+    #[serde(default)]
+    pub battery: Option<BatteryConfig>,
     /// The emulated autopilot's deviations from the vehicle (`[autopilot]`); absent: none.
     #[serde(default)]
     pub autopilot: Option<AutopilotConfig>,
@@ -322,6 +325,28 @@ pub struct GpsConfig {
     pub latency_s: f64,
 }
 
+/// The flight battery ([`crate::battery`] has the model).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BatteryConfig {
+    /// Cells in series.
+    pub cells: u32,
+    /// Open-circuit cell voltage when full, V.
+    pub cell_full_v: f64,
+    /// Open-circuit cell voltage when empty, V.
+    pub cell_empty_v: f64,
+    /// Lower bound of the seeded initial state of charge, fraction.
+    pub initial_soc_min: f64,
+    /// Upper bound of the seeded initial state of charge, fraction.
+    pub initial_soc_max: f64,
+    /// State of charge drained per second at the hover current, 1/s.
+    pub hover_drain_per_s: f64,
+    /// Current at hover thrust, A.
+    pub hover_current_a: f64,
+    /// Internal resistance of the pack, ohm.
+    pub internal_resistance_ohm: f64,
+}
+
 /// How the emulated autopilot differs from the simulated vehicle (seeded per world).
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -501,6 +526,41 @@ impl Scenario {
                 q.thrust_to_weight_spread,
                 "small enough that thrust_to_weight * (1 - spread) > 1.05",
             ));
+        }
+        if let Some(b) = &self.battery {
+            check("battery.cells", f64::from(b.cells), C(1.0), C(14.0))?;
+            check("battery.cell_full_v", b.cell_full_v, O(0.0), C(5.0))?;
+            check(
+                "battery.cell_empty_v",
+                b.cell_empty_v,
+                O(0.0),
+                O(b.cell_full_v),
+            )?;
+            check("battery.initial_soc_min", b.initial_soc_min, O(0.0), C(1.0))?;
+            check(
+                "battery.initial_soc_max",
+                b.initial_soc_max,
+                C(b.initial_soc_min),
+                C(1.0),
+            )?;
+            check(
+                "battery.hover_drain_per_s",
+                b.hover_drain_per_s,
+                C(0.0),
+                C(0.1),
+            )?;
+            check(
+                "battery.hover_current_a",
+                b.hover_current_a,
+                O(0.0),
+                C(500.0),
+            )?;
+            check(
+                "battery.internal_resistance_ohm",
+                b.internal_resistance_ohm,
+                C(0.0),
+                C(1.0),
+            )?;
         }
         if let Some(ap) = &self.autopilot {
             check(

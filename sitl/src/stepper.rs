@@ -295,5 +295,6 @@ pub fn truth_of(world: &World, origin: &GeodeticOrigin) -> VehicleTruth {
             lon_deg: g.lon_rad.to_degrees(),
             alt_m: g.alt_m,
         }),
+        battery: world.battery(),
     }
 }

@@ -4,6 +4,7 @@ use nalgebra::{UnitQuaternion, Vector2, Vector3, Vector4};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::battery::{Battery, BatteryReading};
 use crate::error::{ScenarioError, SitlError};
 use crate::geo::GeodeticOrigin;
 use crate::gps::{GpsFix, GpsSim};
@@ -109,6 +110,7 @@ pub struct World {
     gv: GroundVehicle,
     wind: WindField,
     gps: GpsSim,
+    battery: Option<Battery>,
     t_s: f64,
     /// Kahan compensation of the world-time sum.
     t_comp_s: f64,
@@ -158,6 +160,13 @@ impl World {
         quad_cfg.thrust_to_weight *=
             1.0 + seeded_spread(&mut rng_vehicle, quad_cfg.thrust_to_weight_spread);
         let model = QuadModel::new(&quad_cfg)?;
+        let battery = scenario.battery.as_ref().map(|b| {
+            let u: f64 = rng_vehicle.random_range(0.0..=1.0);
+            Battery::new(
+                b,
+                b.initial_soc_min + (b.initial_soc_max - b.initial_soc_min) * u,
+            )
+        });
         let mut rng_wind = ChaCha8Rng::seed_from_u64(seed);
         rng_wind.set_stream(1);
         let mut rng_gps = ChaCha8Rng::seed_from_u64(seed);
@@ -186,6 +195,7 @@ impl World {
             gv,
             wind: WindField::new(&scenario.wind, rng_wind),
             gps,
+            battery,
             t_s: 0.0,
             t_comp_s: 0.0,
             x,
@@ -221,9 +231,24 @@ impl World {
         self.model.thrust_max_n / (self.model.mass_kg * GRAVITY_MPS2)
     }
 
-    /// Normalised collective thrust that balances the weight (1 / thrust_to_weight).
+    /// Normalised collective thrust that balances the weight now: 1 / thrust_to_weight, over the
+    /// battery's thrust scale at hover load and its present charge.
     pub fn hover_thrust_norm(&self) -> f64 {
-        self.model.mass_kg * GRAVITY_MPS2 / self.model.thrust_max_n
+        let k = self
+            .battery
+            .as_ref()
+            .map_or(1.0, Battery::thrust_scale_at_hover);
+        self.model.mass_kg * GRAVITY_MPS2 / (self.model.thrust_max_n * k)
+    }
+
+    /// The battery's voltage, current and charge (`None`: the scenario has an ideal battery).
+    pub fn battery(&self) -> Option<BatteryReading> {
+        self.battery.as_ref().map(Battery::reading)
+    }
+
+    /// The battery's thrust scale now (1: ideal battery): motor thrust per command.
+    pub fn thrust_scale(&self) -> f64 {
+        self.battery.as_ref().map_or(1.0, Battery::thrust_scale)
     }
 
     /// World time, s.
@@ -428,8 +453,10 @@ impl World {
                 h,
                 airborne,
             );
+            // The commands are the full-battery thrusts; the battery delivers a share of them.
             self.model
                 .mix(self.setpoint.thrust_norm * self.model.thrust_max_n, &tau)
+                * self.thrust_scale()
         } else {
             Vector4::zeros()
         };
@@ -463,6 +490,14 @@ impl World {
                 self.contact = Contact::Airborne;
                 self.mark_liftoff();
             }
+        }
+        if let Some(b) = self.battery.as_mut() {
+            let load = if self.armed {
+                self.x.motor_n.sum() / (self.model.mass_kg * GRAVITY_MPS2)
+            } else {
+                0.0
+            };
+            b.advance(load, h);
         }
         self.gps.sample_if_due(self.t_s, &plat1);
         if self.outcome.is_none() && self.t_s >= self.scn.limits.time_limit_s {

@@ -13,9 +13,13 @@ pub fn scenario(name: &str) -> Scenario {
     Scenario::load(&p).unwrap()
 }
 
-/// The static scenario with the blowers off, no ambient wind and no gusts.
+/// The static scenario with the blowers off, no ambient wind and no gusts, and the idealised
+/// paper vehicle (thrust-to-weight 1.75 for every seed, an ideal battery).
 pub fn calm() -> Scenario {
     let mut s = scenario("static");
+    s.quad.thrust_to_weight = 1.75;
+    s.quad.thrust_to_weight_spread = 0.0;
+    s.battery = None;
     s.wind.blower.enabled = false;
     s.wind.ambient_ned_mps = [0.0; 3];
     s.wind.ambient_sigma_mps = 0.0;

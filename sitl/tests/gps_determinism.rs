@@ -131,6 +131,9 @@ fn geodetic_round_trip() {
 fn run_log(seed: u64) -> (Vec<u64>, Vec<u64>) {
     let mut s = common::scenario("moving");
     s.ground_vehicle.start_delay_s = 0.0;
+    // The same vehicle for every seed: only the noise differs (the check below).
+    s.quad.thrust_to_weight_spread = 0.0;
+    s.battery = None;
     let mut w = World::new(&s, seed).unwrap();
     w.set_armed(true);
     let mut log = Vec::new();

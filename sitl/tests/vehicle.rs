@@ -116,3 +116,52 @@ fn vehicle_spreads_are_range_checked() {
     assert_eq!(e.key, "autopilot.hover_param_error_frac");
     assert!(e.value.contains("-0.1"), "{e}");
 }
+
+/// Given the moving scenario's battery and a quad hovering high up on a constant command, when
+/// 30 s pass, then the motors deliver less thrust for the same command (the quad sinks), the
+/// battery's voltage and charge fall, and the emulated PX4's SYS_STATUS reports the world's
+/// voltage and charge.
+#[test]
+fn the_battery_sags_the_thrust_and_sys_status_reports_it() {
+    use dynland_sitl::px4::{Px4Emulator, VehicleTruth};
+    use mavlink::dialects::common::MavMessage;
+    use nalgebra::Vector3;
+    let mut s = common::scenario("moving");
+    s.wind.blower.enabled = false;
+    s.limits.max_height_m = 1.0e4;
+    s.limits.time_limit_s = 1.0e3;
+    let mut w = common::hovering(&s, Vector3::new(0.0, 0.0, -500.0));
+    w.step(1.0).unwrap();
+    let f0: f64 = w.motor_state().thrust_n.iter().sum();
+    let b0 = w.battery().expect("a battery");
+    let z0 = w.quad_state().p_ned_m.z;
+    w.step(30.0).unwrap();
+    let f1: f64 = w.motor_state().thrust_n.iter().sum();
+    let b1 = w.battery().unwrap();
+    assert!(f1 < f0 * 0.97, "{f1} vs {f0}");
+    assert!(b1.voltage_v < b0.voltage_v - 0.15, "{b1:?} vs {b0:?}");
+    assert!(
+        b1.remaining_frac < b0.remaining_frac - 0.08,
+        "{b1:?} vs {b0:?}"
+    );
+    assert!(w.quad_state().p_ned_m.z > z0 + 5.0, "sinks");
+    let mut e = Px4Emulator::new(&Default::default()).unwrap();
+    let truth = VehicleTruth {
+        battery: Some(b1),
+        ..VehicleTruth::at_rest(Vector3::zeros(), false)
+    };
+    let sys = e
+        .tick(0.0, &truth)
+        .into_iter()
+        .find_map(|(_, m)| match m {
+            MavMessage::SYS_STATUS(d) => Some(d),
+            _ => None,
+        })
+        .expect("SYS_STATUS");
+    assert_eq!(sys.voltage_battery, (b1.voltage_v * 1000.0).round() as u16);
+    assert_eq!(
+        sys.battery_remaining,
+        (b1.remaining_frac * 100.0).round() as i8
+    );
+    assert!(sys.current_battery > 0);
+}

@@ -278,6 +278,8 @@ pub struct VehicleTruth {
     pub in_contact: bool,
     /// Geodetic position, when the shell knows the local frame's origin.
     pub global: Option<GlobalPosition>,
+    /// The battery (SYS_STATUS); `None`: a full 4S pack at 16.2 V, current unknown.
+    pub battery: Option<crate::battery::BatteryReading>,
 }
 
 impl VehicleTruth {
@@ -290,6 +292,7 @@ impl VehicleTruth {
             omega_frd_radps: Vector3::zeros(),
             in_contact,
             global: None,
+            battery: None,
         }
     }
 }
@@ -1224,9 +1227,15 @@ impl Px4Emulator {
                     onboard_control_sensors_enabled: sensors,
                     onboard_control_sensors_health: health,
                     load: 200,
-                    voltage_battery: 16_200,
-                    current_battery: -1,
-                    battery_remaining: 100,
+                    voltage_battery: t.battery.map_or(16_200, |b| {
+                        (b.voltage_v * 1000.0).round().clamp(0.0, 65_534.0) as u16
+                    }),
+                    current_battery: t.battery.map_or(-1, |b| {
+                        (b.current_a * 100.0).round().clamp(0.0, 32_767.0) as i16
+                    }),
+                    battery_remaining: t.battery.map_or(100, |b| {
+                        (b.remaining_frac * 100.0).round().clamp(0.0, 100.0) as i8
+                    }),
                     drop_rate_comm: 0,
                     errors_comm: 0,
                     errors_count1: 0,
