@@ -51,6 +51,10 @@ pub struct Scenario {
     /// The flight battery (`[battery]`); absent: an ideal one (thrust never sags).
     #[serde(default)]
     pub battery: Option<BatteryConfig>,
+    /// The autopilot's estimation errors on its telemetry (`[telemetry]`, see
+    /// [`crate::px4::ekf`]); absent: the telemetry is the truth.
+    #[serde(default)]
+    pub telemetry: Option<TelemetryConfig>,
     /// The emulated autopilot's deviations from the vehicle (`[autopilot]`); absent: none.
     #[serde(default)]
     pub autopilot: Option<AutopilotConfig>,
@@ -347,6 +351,36 @@ pub struct BatteryConfig {
     pub internal_resistance_ohm: f64,
 }
 
+/// EKF2-like errors of the autopilot's estimate ([`crate::px4::ekf`] has the model).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TelemetryConfig {
+    /// White position noise per sample and axis, 1 sigma, m.
+    pub pos_noise_m: f64,
+    /// Velocity error (Gauss-Markov), 1 sigma per axis, m/s.
+    pub vel_noise_mps: f64,
+    /// Correlation time of the velocity error, s.
+    pub vel_noise_tau_s: f64,
+    /// Time constant of the position error's pull-back (leaky integral of the velocity error), s.
+    pub pos_from_vel_tau_s: f64,
+    /// Horizontal position bias (Gauss-Markov), 1 sigma per axis, m.
+    pub pos_bias_xy_sigma_m: f64,
+    /// Correlation time of the horizontal bias, s.
+    pub pos_bias_xy_tau_s: f64,
+    /// Vertical (baro) offset at boot, uniform in +- this, m.
+    pub baro_offset_max_m: f64,
+    /// Vertical random-walk drift, m per square root of a second.
+    pub baro_drift_m_per_sqrt_s: f64,
+    /// Attitude noise (Gauss-Markov), 1 sigma per body axis, degrees in the file and here.
+    pub att_noise_deg: f64,
+    /// Correlation time of the attitude noise, s.
+    pub att_noise_tau_s: f64,
+    /// Roll and pitch bias, uniform in +- this, degrees.
+    pub att_bias_max_deg: f64,
+    /// Yaw (heading) bias, uniform in +- this, degrees.
+    pub yaw_bias_max_deg: f64,
+}
+
 /// How the emulated autopilot differs from the simulated vehicle (seeded per world).
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -560,6 +594,65 @@ impl Scenario {
                 b.internal_resistance_ohm,
                 C(0.0),
                 C(1.0),
+            )?;
+        }
+        if let Some(t) = &self.telemetry {
+            check("telemetry.pos_noise_m", t.pos_noise_m, C(0.0), C(1.0))?;
+            check("telemetry.vel_noise_mps", t.vel_noise_mps, C(0.0), C(1.0))?;
+            check(
+                "telemetry.vel_noise_tau_s",
+                t.vel_noise_tau_s,
+                O(0.0),
+                C(100.0),
+            )?;
+            check(
+                "telemetry.pos_from_vel_tau_s",
+                t.pos_from_vel_tau_s,
+                O(0.0),
+                C(1000.0),
+            )?;
+            check(
+                "telemetry.pos_bias_xy_sigma_m",
+                t.pos_bias_xy_sigma_m,
+                C(0.0),
+                C(5.0),
+            )?;
+            check(
+                "telemetry.pos_bias_xy_tau_s",
+                t.pos_bias_xy_tau_s,
+                O(0.0),
+                C(3600.0),
+            )?;
+            check(
+                "telemetry.baro_offset_max_m",
+                t.baro_offset_max_m,
+                C(0.0),
+                C(10.0),
+            )?;
+            check(
+                "telemetry.baro_drift_m_per_sqrt_s",
+                t.baro_drift_m_per_sqrt_s,
+                C(0.0),
+                C(1.0),
+            )?;
+            check("telemetry.att_noise_deg", t.att_noise_deg, C(0.0), C(10.0))?;
+            check(
+                "telemetry.att_noise_tau_s",
+                t.att_noise_tau_s,
+                O(0.0),
+                C(100.0),
+            )?;
+            check(
+                "telemetry.att_bias_max_deg",
+                t.att_bias_max_deg,
+                C(0.0),
+                C(10.0),
+            )?;
+            check(
+                "telemetry.yaw_bias_max_deg",
+                t.yaw_bias_max_deg,
+                C(0.0),
+                C(30.0),
             )?;
         }
         if let Some(ap) = &self.autopilot {

@@ -7,7 +7,8 @@
 //! 1. the autopilot's events since the last step are taken (for the shell to log);
 //! 2. the world is driven by the emulated autopilot's outputs (armed, attitude setpoint);
 //! 3. the physics advances `dt` (substepped by the world);
-//! 4. the autopilot's telemetry at the new time, from the world's truth;
+//! 4. the autopilot's telemetry at the new time, from its estimate of the world's truth (the
+//!    scenario's `[telemetry]` errors, [`crate::px4::ekf`]);
 //! 5. the ground vehicle's HEARTBEAT and one GLOBAL_POSITION_INT per GPS fix the world made;
 //! 6. the camera: at each frame time, the poses to render the frame from (the truth at its
 //!    exposure), whether a bundle tag is fully in view, and the world's first-visibility time.
@@ -18,6 +19,7 @@
 use crate::camera::{BodyState, CameraConfig, PlatformPose as CameraPlatformPose, Renderer};
 use crate::camera::{CameraError, SceneGeometry};
 use crate::geo::GeodeticOrigin;
+use crate::px4::ekf::EkfErrors;
 use crate::px4::{
     AttitudeCommand, GlobalPosition, Outgoing, Px4Config, Px4ConfigError, Px4Emulator, Px4Event,
     RoverConfig, RoverEmulator, RoverFix, VehicleTruth,
@@ -129,6 +131,7 @@ pub struct WorldStepper {
     world: World,
     origin: GeodeticOrigin,
     px4: Px4Emulator,
+    ekf: Option<EkfErrors>,
     rover: RoverEmulator,
     camera: Option<CameraSchedule>,
 }
@@ -160,6 +163,7 @@ impl WorldStepper {
         }
         let px4 = Px4Emulator::new(&px4_cfg)?;
         let rover = RoverEmulator::new(&cfg.rover);
+        let ekf = scenario.telemetry.as_ref().map(|t| EkfErrors::new(t, seed));
         let camera = match &cfg.camera {
             None => None,
             Some(c) => {
@@ -177,6 +181,7 @@ impl WorldStepper {
             world,
             origin,
             px4,
+            ekf,
             rover,
             camera,
         })
@@ -219,7 +224,16 @@ impl WorldStepper {
         self.world.step(dt_s)?;
         let now = self.world.time_s();
         let truth = truth_of(&self.world, &self.origin);
-        out.autopilot.extend(self.px4.tick(now, &truth));
+        let estimate = match self.ekf.as_mut() {
+            Some(e) => {
+                e.advance(dt_s);
+                let mut est = e.estimate(&truth);
+                est.global = Some(global_of(&self.origin, &est.p_ned_m));
+                est
+            }
+            None => truth,
+        };
+        out.autopilot.extend(self.px4.tick(now, &estimate));
         out.rover.extend(self.rover.tick(now));
         while let Some(fix) = self.world.poll_gps() {
             let p = Vector3::new(fix.p_ne_m.x, fix.p_ne_m.y, fix.d_m);
@@ -279,8 +293,17 @@ pub fn to_world_setpoint(c: &AttitudeCommand) -> AttitudeSetpoint {
     }
 }
 
-/// What the emulated autopilot's estimator would know: the world's truth (and its geodetic
-/// position through the scenario's origin).
+fn global_of(origin: &GeodeticOrigin, p_ned_m: &Vector3<f64>) -> GlobalPosition {
+    let g = origin.ned_to_geodetic(p_ned_m);
+    GlobalPosition {
+        lat_deg: g.lat_rad.to_degrees(),
+        lon_deg: g.lon_rad.to_degrees(),
+        alt_m: g.alt_m,
+    }
+}
+
+/// The world's truth as the autopilot's state (and its geodetic position through the scenario's
+/// origin), before the estimator's errors.
 pub fn truth_of(world: &World, origin: &GeodeticOrigin) -> VehicleTruth {
     let s = world.quad_state();
     let g = origin.ned_to_geodetic(&s.p_ned_m);

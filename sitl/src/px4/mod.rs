@@ -12,6 +12,7 @@
 //! and reads back [`Px4Emulator::armed`] and [`Px4Emulator::attitude_command`] to drive the world.
 
 pub mod control;
+pub mod ekf;
 pub mod mode;
 pub mod params;
 pub mod rover;
@@ -262,8 +263,8 @@ pub struct GlobalPosition {
     pub alt_m: f64,
 }
 
-/// The vehicle's true state as the emulated estimator reports it (PX4 SITL's EKF is taken as
-/// perfect).
+/// The vehicle's state as the emulated estimator reports it: the truth, or the truth with
+/// [`ekf::EkfErrors`] applied by the shell.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VehicleTruth {
     /// Position, local NED m.

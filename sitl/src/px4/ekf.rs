@@ -1,0 +1,137 @@
+//! What PX4's EKF2 makes of the truth: the estimate the autopilot streams (LOCAL_POSITION_NED,
+//! ATTITUDE_QUATERNION, ATTITUDE, GLOBAL_POSITION_INT) and flies its own modes with. The camera
+//! renders from the TRUE pose; only this estimate is perturbed, so the app's vision-vs-telemetry
+//! consistency sees what it would on a real vehicle.
+//!
+//! Error model (all seeded, ChaCha stream 4 of the world seed; `dt` the shell's step):
+//! - velocity error e_v: first-order Gauss-Markov per axis (sigma `vel_noise_mps`, correlation
+//!   time `vel_noise_tau_s`): smooth, no independent jumps between messages;
+//! - position error from it: e_p' = e_v - e_p / `pos_from_vel_tau_s` (a leaky integral: the
+//!   reported position drifts the way the reported velocity says, the GNSS fusion pulls it back),
+//!   plus white noise `pos_noise_m` per sample and axis;
+//! - horizontal bias: Gauss-Markov per axis (sigma `pos_bias_xy_sigma_m`, `pos_bias_xy_tau_s`),
+//!   started from its stationary distribution;
+//! - vertical (baro) offset: uniform in +-`baro_offset_max_m` at boot, plus a random walk of
+//!   `baro_drift_m_per_sqrt_s` (metres per square root of a second);
+//! - attitude: a constant bias (roll and pitch uniform in +-`att_bias_max_deg`, yaw in
+//!   +-`yaw_bias_max_deg`) plus Gauss-Markov noise (sigma `att_noise_deg`, `att_noise_tau_s`) per
+//!   body axis, applied as a body-side rotation of the true attitude.
+//!
+//! Body rates and the contact flag stay the truth.
+
+use nalgebra::{UnitQuaternion, Vector2, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+use super::VehicleTruth;
+use crate::scenario::TelemetryConfig;
+
+/// The estimator's error state (module docs).
+#[derive(Debug, Clone)]
+pub struct EkfErrors {
+    cfg: TelemetryConfig,
+    rng: ChaCha8Rng,
+    e_v: Vector3<f64>,
+    e_p: Vector3<f64>,
+    bias_xy: Vector2<f64>,
+    baro_m: f64,
+    att_noise: Vector3<f64>,
+    att_bias: Vector3<f64>,
+}
+
+fn gm_step(x: f64, sigma: f64, tau_s: f64, dt_s: f64, n: f64) -> f64 {
+    let a = (-dt_s / tau_s).exp();
+    x * a + sigma * (1.0 - a * a).max(0.0).sqrt() * n
+}
+
+impl EkfErrors {
+    /// The errors at boot for `seed`.
+    pub fn new(cfg: &TelemetryConfig, seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        rng.set_stream(4);
+        let mut n = || -> f64 { StandardNormal.sample(&mut rng) };
+        let bias_xy = Vector2::new(n(), n()) * cfg.pos_bias_xy_sigma_m;
+        let e_v = Vector3::new(n(), n(), n()) * cfg.vel_noise_mps;
+        let att_noise = Vector3::new(n(), n(), n()) * cfg.att_noise_deg.to_radians();
+        let mut u = |max: f64| -> f64 { rng.random_range(-1.0..=1.0) * max };
+        let baro_m = u(cfg.baro_offset_max_m);
+        let att_bias = Vector3::new(
+            u(cfg.att_bias_max_deg.to_radians()),
+            u(cfg.att_bias_max_deg.to_radians()),
+            u(cfg.yaw_bias_max_deg.to_radians()),
+        );
+        Self {
+            cfg: cfg.clone(),
+            rng,
+            e_v,
+            e_p: Vector3::zeros(),
+            bias_xy,
+            baro_m,
+            att_noise,
+            att_bias,
+        }
+    }
+
+    fn normal(&mut self) -> f64 {
+        StandardNormal.sample(&mut self.rng)
+    }
+
+    /// Advances the slowly varying errors by `dt_s`.
+    pub fn advance(&mut self, dt_s: f64) {
+        if !(dt_s.is_finite() && dt_s > 0.0) {
+            return;
+        }
+        let c = self.cfg.clone();
+        for i in 0..3 {
+            let n = self.normal();
+            self.e_v[i] = gm_step(self.e_v[i], c.vel_noise_mps, c.vel_noise_tau_s, dt_s, n);
+            self.e_p[i] += (self.e_v[i] - self.e_p[i] / c.pos_from_vel_tau_s) * dt_s;
+            let n = self.normal();
+            let s = c.att_noise_deg.to_radians();
+            self.att_noise[i] = gm_step(self.att_noise[i], s, c.att_noise_tau_s, dt_s, n);
+        }
+        for i in 0..2 {
+            let n = self.normal();
+            self.bias_xy[i] = gm_step(
+                self.bias_xy[i],
+                c.pos_bias_xy_sigma_m,
+                c.pos_bias_xy_tau_s,
+                dt_s,
+                n,
+            );
+        }
+        let n = self.normal();
+        self.baro_m += c.baro_drift_m_per_sqrt_s * dt_s.sqrt() * n;
+    }
+
+    /// The slowly varying position error now (bias, baro and the velocity-driven part; no white
+    /// noise), NED m.
+    pub fn position_error_m(&self) -> Vector3<f64> {
+        self.e_p + Vector3::new(self.bias_xy.x, self.bias_xy.y, self.baro_m)
+    }
+
+    /// The velocity error now, NED m/s.
+    pub fn velocity_error_mps(&self) -> Vector3<f64> {
+        self.e_v
+    }
+
+    /// The attitude error now (body-side rotation vector), rad.
+    pub fn attitude_error_rad(&self) -> Vector3<f64> {
+        self.att_bias + self.att_noise
+    }
+
+    /// The estimate of `truth`: position, velocity and attitude perturbed (module docs); the
+    /// position's white noise is drawn here. The geodetic position is left to the caller.
+    pub fn estimate(&mut self, truth: &VehicleTruth) -> VehicleTruth {
+        let s = self.cfg.pos_noise_m;
+        let white = Vector3::new(self.normal(), self.normal(), self.normal()) * s;
+        VehicleTruth {
+            p_ned_m: truth.p_ned_m + self.position_error_m() + white,
+            v_ned_mps: truth.v_ned_mps + self.e_v,
+            q_ned_frd: truth.q_ned_frd
+                * UnitQuaternion::from_scaled_axis(self.attitude_error_rad()),
+            ..*truth
+        }
+    }
+}
