@@ -27,7 +27,9 @@
 //!   thrust exceeds the weight. Plate collision: 21 points on the rotor discs crossing the plate.
 //! - Battery ([`battery`]): a seeded initial state of charge, drained with the flight; the
 //!   thrust at a given command scales with the square of the loaded voltage.
-//! - Outcome: latched at the first event; a crash disarms the motors.
+//! - Outcome: a crash is latched at once (and disarms the motors); a soft first touchdown on
+//!   the deck becomes Landed only when the quad is disarmed on the deck and still there
+//!   `limits.landed_confirm_s` later (leaving the deck before that: BouncedOff).
 
 pub mod battery;
 pub mod camera;

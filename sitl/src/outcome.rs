@@ -19,6 +19,10 @@ pub enum CrashReason {
     HardTouchdown,
     /// Touched the deck with a landing-gear foot outside it.
     OffDeck,
+    /// Touched down softly, then left the deck (rose more than `limits.bounce_max_height_m`
+    /// above it or moved off its bounds) before it was disarmed there and the confirmation time
+    /// had passed.
+    BouncedOff,
 }
 
 /// Kinematics of a touchdown on the deck.
@@ -42,10 +46,12 @@ pub struct Touchdown {
     pub since_maneuver_start_s: Option<f64>,
 }
 
-/// The outcome of a run; latched at the first event.
+/// The outcome of a run; latched once decided: at a crash, or `limits.landed_confirm_s` after
+/// the quad was disarmed on the deck.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Outcome {
-    /// Soft touchdown on the deck, within its bounds and the limits.
+    /// A soft first touchdown on the deck (within its bounds and the limits; its kinematics
+    /// here), then on the deck when disarmed and still there `limits.landed_confirm_s` later.
     Landed(Touchdown),
     /// A crash.
     Crashed {

@@ -92,6 +92,12 @@ pub struct LimitsConfig {
     pub max_distance_from_platform_m: f64,
     /// Height above the ground beyond which the run is out of bounds, m.
     pub max_height_m: f64,
+    /// A soft first contact becomes `Landed` only when the quad is still on the deck this long
+    /// after it was disarmed on it, s.
+    pub landed_confirm_s: f64,
+    /// Between the first contact and that, feet higher than this above the deck (or leaving its
+    /// bounds) is `BouncedOff`, m.
+    pub bounce_max_height_m: f64,
 }
 
 /// Geodetic origin of the local NED frame.
@@ -529,6 +535,18 @@ impl Scenario {
             C(1.0e4),
         )?;
         check("limits.max_height_m", l.max_height_m, O(0.0), C(1.0e4))?;
+        check(
+            "limits.landed_confirm_s",
+            l.landed_confirm_s,
+            C(0.0),
+            C(60.0),
+        )?;
+        check(
+            "limits.bounce_max_height_m",
+            l.bounce_max_height_m,
+            O(0.0),
+            C(5.0),
+        )?;
 
         let o = &self.origin;
         check_deg("origin.lat_deg", o.lat_rad, C(-89.0), C(89.0))?;

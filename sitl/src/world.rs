@@ -123,6 +123,10 @@ pub struct World {
     first_liftoff_s: Option<f64>,
     has_flown: bool,
     first_tag_visible_s: Option<f64>,
+    /// The first soft deck contact, waiting for the disarm on the deck.
+    touchdown: Option<Touchdown>,
+    /// Since when the quad is disarmed on the deck after `touchdown`, s.
+    disarmed_on_deck_s: Option<f64>,
     outcome: Option<Outcome>,
 }
 
@@ -210,6 +214,8 @@ impl World {
             first_liftoff_s: None,
             has_flown: false,
             first_tag_visible_s: None,
+            touchdown: None,
+            disarmed_on_deck_s: None,
             outcome: None,
             model,
             scn: scenario.clone(),
@@ -426,6 +432,12 @@ impl World {
         self.outcome
     }
 
+    /// The first soft touchdown while its outcome is not decided yet (the quad must be disarmed
+    /// on the deck and stay there `limits.landed_confirm_s`).
+    pub fn pending_touchdown(&self) -> Option<Touchdown> {
+        self.touchdown.filter(|_| self.outcome.is_none())
+    }
+
     /// Advances the world by `dt_s` in equal internal substeps no longer than
     /// `sim.max_substep_s`.
     pub fn step(&mut self, dt_s: f64) -> Result<(), SitlError> {
@@ -499,9 +511,43 @@ impl World {
             };
             b.advance(load, h);
         }
+        self.confirm_landing(&plat1);
         self.gps.sample_if_due(self.t_s, &plat1);
         if self.outcome.is_none() && self.t_s >= self.scn.limits.time_limit_s {
             self.outcome = Some(Outcome::TimedOut { t_s: self.t_s });
+        }
+    }
+
+    /// After a soft first touchdown: Landed once disarmed on the deck for `landed_confirm_s`;
+    /// BouncedOff when the quad rises off the deck or leaves its bounds first.
+    fn confirm_landing(&mut self, plat: &PlatformPose) {
+        let Some(td) = self.touchdown else {
+            return;
+        };
+        if self.outcome.is_some() {
+            return;
+        }
+        let lim = &self.scn.limits;
+        match self.contact {
+            Contact::Deck { .. } => {
+                if self.armed {
+                    self.disarmed_on_deck_s = None;
+                } else {
+                    let since = *self.disarmed_on_deck_s.get_or_insert(self.t_s);
+                    if self.t_s - since >= lim.landed_confirm_s - 1e-9 {
+                        self.outcome = Some(Outcome::Landed(td));
+                    }
+                }
+            }
+            Contact::Airborne => {
+                self.disarmed_on_deck_s = None;
+                let r = plat.ned_to_plat(&self.x.p_ned_m);
+                let height = -r.z - self.model.gear_height_m;
+                if height > lim.bounce_max_height_m || !self.geometry.over_deck(r.x, r.y) {
+                    self.crash(CrashReason::BouncedOff, Some(td));
+                }
+            }
+            Contact::Ground { .. } => self.crash(CrashReason::BouncedOff, Some(td)),
         }
     }
 
@@ -632,8 +678,9 @@ impl World {
                 || td.v_rel_horiz_mps > lim.touchdown_max_horiz_speed_mps
             {
                 self.crash(CrashReason::HardTouchdown, Some(td));
-            } else if self.outcome.is_none() {
-                self.outcome = Some(Outcome::Landed(td));
+            } else if self.touchdown.is_none() {
+                // Not landed yet: on the deck when disarmed, and still there a moment later.
+                self.touchdown = Some(td);
             }
             let r = plat1.ned_to_plat(&self.x.p_ned_m);
             self.contact = Contact::Deck {

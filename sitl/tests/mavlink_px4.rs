@@ -108,13 +108,39 @@ fn airborne(z: f64) -> VehicleTruth {
     VehicleTruth::at_rest(Vector3::new(0.0, 0.0, z), false)
 }
 
+/// In the air at `z`, moving down at `vz` (negative: climbing).
+fn moving(z: f64, vz: f64) -> VehicleTruth {
+    VehicleTruth {
+        v_ned_mps: Vector3::new(0.0, 0.0, vz),
+        ..airborne(z)
+    }
+}
+
+/// Climbing at 1 m/s: the land detector sees a take-off (it knows no contact, only the
+/// estimate and its thrust).
+fn climbing(z: f64) -> VehicleTruth {
+    moving(z, -1.0)
+}
+
 /// Streams attitude setpoints at `hz` from `t0` to `t1`, ticking at 100 Hz.
 fn stream(e: &mut Px4Emulator, t0: f64, t1: f64, hz: f64, truth: &VehicleTruth) -> f64 {
+    stream_thrust(e, t0, t1, hz, truth, 0.3)
+}
+
+/// As [`stream`], with a given thrust.
+fn stream_thrust(
+    e: &mut Px4Emulator,
+    t0: f64,
+    t1: f64,
+    hz: f64,
+    truth: &VehicleTruth,
+    thrust: f32,
+) -> f64 {
     let mut t = t0;
     let mut next_sp = t0;
     while t < t1 {
         if t + 1e-9 >= next_sp {
-            e.handle(t, &APP, &attitude_sp(0.3));
+            e.handle(t, &APP, &attitude_sp(thrust));
             next_sp += 1.0 / hz;
         }
         e.tick(t, truth);
@@ -242,7 +268,7 @@ fn entering_offboard_in_flight_needs_the_stream() {
         MavResult::MAV_RESULT_ACCEPTED
     );
     for i in 0..100 {
-        e.tick(0.01 * f64::from(i), &airborne(-2.0));
+        e.tick(0.01 * f64::from(i), &climbing(-2.0));
     }
     assert_eq!(e.landed_state(), LandedState::InAir);
     assert_eq!(
@@ -283,7 +309,8 @@ fn offboard_loss_after_1_s_switches_to_hold_or_land() {
         let mut now = t;
         let mut switched_at = None;
         while now < t + 2.0 {
-            let out = e.tick(now, &airborne(-1.5));
+            // Descending (as AUTO.LAND would): no blocked descent for the land detector.
+            let out = e.tick(now, &moving(-1.5, 0.7));
             if switched_at.is_none() && e.mode() != Px4Mode::Offboard {
                 switched_at = Some(now);
                 assert!(out
@@ -314,7 +341,7 @@ fn disarm_in_flight_refused_unless_forced_or_landed() {
         MavResult::MAV_RESULT_ACCEPTED
     );
     for i in 0..50 {
-        e.tick(0.01 * f64::from(i), &airborne(-1.0));
+        e.tick(0.01 * f64::from(i), &climbing(-1.0));
     }
     assert_eq!(
         result(&mut e, 0.5, &disarm(false)),
@@ -327,19 +354,32 @@ fn disarm_in_flight_refused_unless_forced_or_landed() {
     );
     assert!(!e.armed());
 
-    // Landed (contact held beyond the land detector's time): plain disarm accepted.
+    // Landed (low thrust and no vertical movement for the three detector stages, 3 x 0.3 s):
+    // plain disarm accepted; refused before the detector has said so.
     let mut e = emu();
     e.tick(0.0, &ground());
-    result(&mut e, 0.0, &arm(false));
-    for i in 0..50 {
-        e.tick(0.01 * f64::from(i), &airborne(-1.0));
-    }
-    for i in 50..100 {
-        e.tick(0.01 * f64::from(i), &ground());
-    }
+    e.handle(0.0, &APP, &set_mode(6, 0));
+    let t = stream(&mut e, 0.0, 1.2, 50.0, &ground());
+    assert_eq!(
+        result(&mut e, t, &arm(false)),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let t = stream(&mut e, t, t + 0.5, 50.0, &climbing(-1.0));
+    assert_eq!(e.landed_state(), LandedState::InAir);
+    let t1 = stream_thrust(&mut e, t, t + 0.6, 50.0, &ground(), 0.05);
+    assert_eq!(
+        e.landed_state(),
+        LandedState::InAir,
+        "not yet: 0.6 s < 0.9 s"
+    );
+    assert_eq!(
+        result(&mut e, t1, &disarm(false)),
+        MavResult::MAV_RESULT_DENIED
+    );
+    let t2 = stream_thrust(&mut e, t1, t + 1.0, 50.0, &ground(), 0.05);
     assert_eq!(e.landed_state(), LandedState::OnGround);
     assert_eq!(
-        result(&mut e, 1.0, &disarm(false)),
+        result(&mut e, t2, &disarm(false)),
         MavResult::MAV_RESULT_ACCEPTED
     );
 }
@@ -478,7 +518,7 @@ fn hold_keeps_the_position_and_land_descends_then_disarms() {
     e.tick(0.0, &ground());
     e.handle(0.0, &APP, &arm(false));
     for i in 0..20 {
-        e.tick(0.01 * f64::from(i), &airborne(-2.0));
+        e.tick(0.01 * f64::from(i), &climbing(-2.0));
     }
     // Hold at 2 m: below the target -> more than hover thrust, level.
     e.handle(0.2, &APP, &set_mode(4, 3));
@@ -493,9 +533,9 @@ fn hold_keeps_the_position_and_land_descends_then_disarms() {
     e.tick(0.32, &airborne(-1.8));
     assert!(e.attitude_command().thrust_norm < 0.57);
     assert_eq!(e.landed_state(), LandedState::Landing);
-    // Ground contact: landed, then disarmed.
+    // Ground contact (a blocked descent): landed after the three stages, then disarmed.
     let mut t = 0.4;
-    while t < 1.0 {
+    while t < 1.5 {
         e.tick(t, &ground());
         t += 0.01;
     }
@@ -666,4 +706,48 @@ fn parameters_are_listed_read_and_set_with_px4_int_encoding() {
         panic!()
     };
     assert!((v.param_value - 1.0).abs() < 1e-6);
+}
+
+/// Given an armed PX4 in OFFBOARD at idle thrust on a deck (no vertical movement), when the deck
+/// (and so the estimate) moves at 5 m/s, then the land detector never says landed (horizontal
+/// speed over LNDMC_XY_VEL_MAX) and a plain disarm is denied; at 1 m/s it says landed after the
+/// three 0.3 s stages (not before 0.85 s) and the disarm is accepted.
+#[test]
+fn land_detector_needs_low_horizontal_speed_and_takes_three_stages() {
+    for (speed, lands) in [(5.0, false), (1.0, true)] {
+        let mut e = emu();
+        e.tick(0.0, &ground());
+        e.handle(0.0, &APP, &set_mode(6, 0));
+        let t = stream(&mut e, 0.0, 1.2, 50.0, &ground());
+        assert_eq!(
+            result(&mut e, t, &arm(false)),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        let t = stream(&mut e, t, t + 0.5, 50.0, &climbing(-1.0));
+        assert_eq!(e.landed_state(), LandedState::InAir);
+        let deck = VehicleTruth {
+            v_ned_mps: Vector3::new(speed, 0.0, 0.0),
+            ..ground()
+        };
+        let t1 = stream_thrust(&mut e, t, t + 0.85, 50.0, &deck, 0.0);
+        assert_eq!(
+            e.landed_state(),
+            LandedState::InAir,
+            "{speed} m/s at 0.85 s"
+        );
+        let t2 = stream_thrust(&mut e, t1, t + 3.0, 50.0, &deck, 0.0);
+        let want = if lands {
+            LandedState::OnGround
+        } else {
+            LandedState::InAir
+        };
+        assert_eq!(e.landed_state(), want, "{speed} m/s");
+        let r = result(&mut e, t2, &disarm(false));
+        let want = if lands {
+            MavResult::MAV_RESULT_ACCEPTED
+        } else {
+            MavResult::MAV_RESULT_DENIED
+        };
+        assert_eq!(r, want, "{speed} m/s");
+    }
 }

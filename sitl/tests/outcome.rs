@@ -6,7 +6,8 @@ use dynland_sitl::{CrashReason, Outcome, QuadInit, Scenario, World};
 use nalgebra::{UnitQuaternion, Vector3};
 
 /// Places the quad at a platform-frame position (CG) with a platform-relative velocity, attitude
-/// (roll, pitch, yaw relative to the heading) and thrust, and runs until an outcome (max 5 s).
+/// (roll, pitch, yaw relative to the heading) and thrust, and runs until an outcome (max 5 s);
+/// disarms as soon as the quad rests on the deck after a soft touchdown (as the app does at End).
 fn drop_on(
     s: &Scenario,
     r_plat: Vector3<f64>,
@@ -37,6 +38,11 @@ fn drop_on(
     }
     for _ in 0..5000 {
         w.step(0.001).unwrap();
+        if w.pending_touchdown().is_some()
+            && w.quad_state().contact == dynland_sitl::ContactState::OnDeck
+        {
+            w.set_armed(false);
+        }
         if let Some(o) = w.outcome() {
             return (w, o);
         }
@@ -115,7 +121,7 @@ fn matched_landing_on_moving_deck_is_landed() {
     })
     .unwrap();
     w.set_armed(false);
-    for _ in 0..500 {
+    for _ in 0..1500 {
         w.step(0.001).unwrap();
     }
     let Some(Outcome::Landed(td)) = w.outcome() else {
@@ -314,4 +320,130 @@ fn deck_side_hit_is_crash() {
         true,
     );
     assert_eq!(o.crash_reason(), Some(CrashReason::DeckSide), "{o:?}");
+}
+
+/// A soft touchdown on the static deck, the quad then held there armed on low thrust.
+fn touched_down(s: &Scenario) -> World {
+    let hg = s.quad.gear_height_m;
+    let mut w = World::new(s, 9).unwrap();
+    let plat = w.platform_pose();
+    let p = plat.plat_to_ned(&Vector3::new(-0.3, 0.0, -hg - 0.03));
+    w.place_quad(QuadInit {
+        p_ned_m: p,
+        v_ned_mps: Vector3::new(0.0, 0.0, 0.3),
+        q_ned_frd: UnitQuaternion::from_euler_angles(0.0, 0.0, plat.heading_rad),
+        omega_frd_radps: Vector3::zeros(),
+        thrust_norm: 0.2,
+    })
+    .unwrap();
+    w.set_armed(true);
+    w.set_setpoint(dynland_sitl::AttitudeSetpoint::level(plat.heading_rad, 0.2))
+        .unwrap();
+    for _ in 0..300 {
+        w.step(0.001).unwrap();
+    }
+    assert_eq!(w.quad_state().contact, dynland_sitl::ContactState::OnDeck);
+    w
+}
+
+/// Given a soft touchdown, when the quad stays on the deck armed for 2 s, then nothing is
+/// decided yet (the touchdown is pending); when it is disarmed there, then it is still
+/// undecided 0.9 s later and Landed 1 s after the disarm, with the first contact's time.
+#[test]
+fn landed_only_once_disarmed_on_the_deck_for_the_confirmation_time() {
+    let s = calm_static();
+    assert_eq!(s.limits.landed_confirm_s, 1.0);
+    let mut w = touched_down(&s);
+    let td = w.pending_touchdown().expect("a pending touchdown");
+    w.step(2.0).unwrap();
+    assert_eq!(w.outcome(), None);
+    let t_disarm = w.time_s();
+    w.set_armed(false);
+    w.step(0.9).unwrap();
+    assert_eq!(w.outcome(), None, "decided before the confirmation time");
+    w.step(0.11).unwrap();
+    let Some(Outcome::Landed(l)) = w.outcome() else {
+        panic!("{:?}", w.outcome())
+    };
+    assert_eq!(l.t_s, td.t_s);
+    assert!(l.t_s < t_disarm);
+}
+
+/// Given a soft touchdown, when the quad takes off again (a touch-and-go), then the run is
+/// Crashed { BouncedOff } with the touchdown's kinematics, as soon as the feet are more than
+/// `bounce_max_height_m` above the deck, even though it never hit anything.
+#[test]
+fn touch_and_go_is_bounced_off() {
+    let s = calm_static();
+    let mut w = touched_down(&s);
+    let td = w.pending_touchdown().unwrap();
+    w.set_setpoint(dynland_sitl::AttitudeSetpoint::level(0.0, 0.9))
+        .unwrap();
+    let mut outcome = None;
+    for _ in 0..2000 {
+        w.step(0.001).unwrap();
+        if let Some(o) = w.outcome() {
+            outcome = Some(o);
+            break;
+        }
+    }
+    let Some(Outcome::Crashed {
+        reason,
+        touchdown: Some(t),
+        t_s,
+    }) = outcome
+    else {
+        panic!("{outcome:?}")
+    };
+    assert_eq!(reason, CrashReason::BouncedOff);
+    assert_eq!(t, td);
+    let plat = w.platform_pose();
+    let r = plat.ned_to_plat(&w.quad_state().p_ned_m);
+    let feet = -r.z - s.quad.gear_height_m;
+    assert!(
+        feet > s.limits.bounce_max_height_m && feet < s.limits.bounce_max_height_m + 0.05,
+        "decided at {t_s} s with the feet {feet} m above the deck"
+    );
+}
+
+/// Given a soft touchdown and a quad that lifts off a little (feet under
+/// `bounce_max_height_m`) and settles back, when it is then disarmed on the deck, then it is
+/// Landed (a hop is not a bounce off).
+#[test]
+fn a_small_hop_and_a_disarm_on_the_deck_is_landed() {
+    let s = calm_static();
+    let mut w = touched_down(&s);
+    w.set_setpoint(dynland_sitl::AttitudeSetpoint::level(0.0, 0.7))
+        .unwrap();
+    let mut max_feet: f64 = 0.0;
+    for _ in 0..180 {
+        w.step(0.001).unwrap();
+        let plat = w.platform_pose();
+        let r = plat.ned_to_plat(&w.quad_state().p_ned_m);
+        max_feet = max_feet.max(-r.z - s.quad.gear_height_m);
+    }
+    w.set_setpoint(dynland_sitl::AttitudeSetpoint::level(0.0, 0.3))
+        .unwrap();
+    for _ in 0..1000 {
+        w.step(0.001).unwrap();
+        let plat = w.platform_pose();
+        let r = plat.ned_to_plat(&w.quad_state().p_ned_m);
+        max_feet = max_feet.max(-r.z - s.quad.gear_height_m);
+        if w.quad_state().contact == dynland_sitl::ContactState::OnDeck {
+            break;
+        }
+    }
+    assert!(
+        max_feet > 0.01 && max_feet < s.limits.bounce_max_height_m,
+        "it hopped: {max_feet}"
+    );
+    assert_eq!(w.outcome(), None);
+    assert_eq!(w.quad_state().contact, dynland_sitl::ContactState::OnDeck);
+    w.set_armed(false);
+    w.step(1.1).unwrap();
+    assert!(
+        matches!(w.outcome(), Some(Outcome::Landed(_))),
+        "{:?}",
+        w.outcome()
+    );
 }

@@ -280,8 +280,8 @@ fn rests_on_moving_deck() {
     for _ in 0..200 {
         w.step(0.001).unwrap();
     }
-    let out = w.outcome().expect("touched down");
-    assert!(out.is_landed(), "{out:?}");
+    // Touched down (disarmed on the deck: Landed once the confirmation time has passed).
+    assert!(w.pending_touchdown().is_some(), "touched down");
     assert_eq!(w.quad_state().contact, ContactState::OnDeck);
     let r0 = w.platform_pose().ned_to_plat(&w.quad_state().p_ned_m);
     let yaw_of = |q: &UnitQuaternion<f64>| {
@@ -294,6 +294,7 @@ fn rests_on_moving_deck() {
     }
     let plat = w.platform_pose();
     let st = w.quad_state();
+    assert!(w.outcome().is_some_and(|o| o.is_landed()), "{:?}", w.outcome());
     assert!(plat.speed_mps > 0.99, "vehicle moving: {}", plat.speed_mps);
     let r1 = plat.ned_to_plat(&st.p_ned_m);
     assert!((r1 - r0).norm() < 1e-9, "{r0:?} -> {r1:?}");

@@ -159,8 +159,17 @@ pub struct Px4Config {
     pub takeoff_alt_m: f64,
     /// Takeoff climb speed, m/s (MPC_TKO_SPEED).
     pub takeoff_speed_mps: f64,
-    /// Ground contact time before the land detector says landed, s.
+    /// Hysteresis of each land-detector stage (ground contact, maybe landed, landed), s
+    /// (PX4: about 0.3 s each).
     pub land_detect_s: f64,
+    /// Largest |vz| of the estimate for ground contact, m/s (LNDMC_Z_VEL_MAX).
+    pub land_z_vel_max_mps: f64,
+    /// Largest horizontal speed of the estimate (local NED) for "landed", m/s
+    /// (LNDMC_XY_VEL_MAX): on a deck moving faster, PX4 never says landed.
+    pub land_xy_vel_max_mps: f64,
+    /// Minimum collective thrust (MPC_THR_MIN); "low thrust" for the land detector is below
+    /// `min + 0.3 (hover - min)`.
+    pub thrust_min_norm: f64,
     /// Auto-disarm after landing, s; 0 disables (COM_DISARM_LAND). AUTO.LAND disarms at once.
     pub disarm_land_s: f64,
     /// Auto-disarm when armed on the ground without taking off, s; 0 disables (COM_DISARM_PRFLT).
@@ -192,6 +201,9 @@ impl Default for Px4Config {
             takeoff_alt_m: 2.5,
             takeoff_speed_mps: 1.5,
             land_detect_s: 0.3,
+            land_z_vel_max_mps: 0.5,
+            land_xy_vel_max_mps: 1.5,
+            thrust_min_norm: 0.12,
             disarm_land_s: 2.0,
             disarm_preflight_s: 10.0,
             initial_mode: Px4Mode::AutoLoiter,
@@ -230,6 +242,17 @@ impl Px4Config {
         check("takeoff_speed_mps", v, v > 0.0, "> 0")?;
         let v = self.land_detect_s;
         check("land_detect_s", v, v >= 0.0, ">= 0")?;
+        let v = self.land_z_vel_max_mps;
+        check("land_z_vel_max_mps", v, v > 0.0, "> 0")?;
+        let v = self.land_xy_vel_max_mps;
+        check("land_xy_vel_max_mps", v, v > 0.0, "> 0")?;
+        let v = self.thrust_min_norm;
+        check(
+            "thrust_min_norm",
+            v,
+            (0.0..h).contains(&v),
+            "in [0, hover_thrust_norm)",
+        )?;
         let v = self.disarm_land_s;
         check("disarm_land_s", v, v >= 0.0, ">= 0")?;
         let v = self.disarm_preflight_s;
@@ -438,6 +461,8 @@ pub struct Px4Emulator {
     landed: LandedState,
     on_ground: bool,
     contact_since_s: Option<f64>,
+    maybe_landed_since_s: Option<f64>,
+    landed_raw_since_s: Option<f64>,
     airborne_since_s: Option<f64>,
     landed_since_s: Option<f64>,
     // Offboard stream bookkeeping.
@@ -471,6 +496,8 @@ impl Px4Emulator {
             landed: LandedState::OnGround,
             on_ground: true,
             contact_since_s: None,
+            maybe_landed_since_s: None,
+            landed_raw_since_s: None,
             airborne_since_s: None,
             landed_since_s: Some(0.0),
             last_setpoint_s: None,
@@ -964,27 +991,50 @@ impl Px4Emulator {
         out
     }
 
-    fn update_land_detector(&mut self, now_s: f64, truth: &VehicleTruth) {
-        if truth.in_contact {
+    /// PX4's multicopter land detector (LNDMC_*), from the estimate and the thrust it commands,
+    /// never from the world's contact flag: ground contact = low thrust (or a blocked descent
+    /// in AUTO.LAND) and |vz| < LNDMC_Z_VEL_MAX; maybe landed = ground contact and horizontal
+    /// speed < LNDMC_XY_VEL_MAX; landed = maybe landed; each stage held for `land_detect_s`.
+    /// Disarmed is landed. Takeoff: no ground contact for 0.1 s while armed.
+    fn update_land_detector(&mut self, now_s: f64, est: &VehicleTruth) {
+        let c = &self.cfg;
+        let h = c.land_detect_s;
+        let low_thrust = self.command.thrust_norm
+            <= c.thrust_min_norm + 0.3 * (c.hover_thrust_norm - c.thrust_min_norm);
+        let vz = est.v_ned_mps.z.abs();
+        let blocked_descent =
+            self.mode == Px4Mode::AutoLand && vz < 0.3 * c.land_speed_mps.max(0.1);
+        let contact_raw = (low_thrust || blocked_descent) && vz < c.land_z_vel_max_mps;
+        let slow_xy = est.v_ned_mps.xy().norm() < c.land_xy_vel_max_mps;
+        let held = |since: &mut Option<f64>, cond: bool| -> bool {
+            if cond {
+                now_s - *since.get_or_insert(now_s) >= h - 1e-9
+            } else {
+                *since = None;
+                false
+            }
+        };
+        let ground_contact = held(&mut self.contact_since_s, contact_raw);
+        let maybe_landed = held(&mut self.maybe_landed_since_s, ground_contact && slow_xy);
+        let landed = !self.armed || held(&mut self.landed_raw_since_s, maybe_landed);
+        if landed {
             self.airborne_since_s = None;
-            let since = *self.contact_since_s.get_or_insert(now_s);
-            if !self.on_ground && now_s - since >= self.cfg.land_detect_s {
+            if !self.on_ground {
                 self.on_ground = true;
                 self.landed_since_s = Some(now_s);
                 if self.armed {
                     self.statustext(MavSeverity::MAV_SEVERITY_INFO, "Landing detected");
                 }
             }
+        } else if contact_raw {
+            self.airborne_since_s = None;
         } else {
-            self.contact_since_s = None;
             let since = *self.airborne_since_s.get_or_insert(now_s);
-            if self.on_ground && (now_s - since >= 0.1 || !self.armed) {
+            if self.on_ground && now_s - since >= 0.1 {
                 self.on_ground = false;
                 self.landed_since_s = None;
-                if self.armed {
-                    self.flown_since_arm = true;
-                    self.statustext(MavSeverity::MAV_SEVERITY_INFO, "Takeoff detected");
-                }
+                self.flown_since_arm = true;
+                self.statustext(MavSeverity::MAV_SEVERITY_INFO, "Takeoff detected");
             }
         }
         self.landed = if self.on_ground {

@@ -300,7 +300,8 @@ pub fn run_one(
             if now + 1e-9 >= t_end || node.is_done() {
                 break;
             }
-        } else if node.is_done() || now > hard_limit_s {
+        } else if (node.is_done() && world.pending_touchdown().is_none()) || now > hard_limit_s {
+            // A touchdown is decided by the world after the disarm (its confirmation time).
             break;
         }
     }
