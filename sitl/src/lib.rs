@@ -16,7 +16,10 @@
 //!   (3e-3, 3e-3, 5e-3) kg m^2, PX4 X layout, first-order motor lag (30 ms), per-motor thrust
 //!   0..T_max/4; normalised collective thrust maps linearly to 0..T_max (hover = 1/1.75).
 //!   Quadratic drag a = -c |v - v_wind| (v - v_wind) with the true c from the scenario
-//!   (default 0.035 1/m), small linear rotational damping. RK4 with equal substeps
+//!   (default 0.035 1/m), small linear rotational damping; rotor drag (the linear H-force,
+//!   body-frame horizontal -k v_air, optionally times thrust / weight) and Cheeseman-Bennett
+//!   ground effect per rotor over the deck or the ground (both from the scenario; off by
+//!   default). RK4 with equal substeps
 //!   <= `sim.max_substep_s` (1 ms); motor commands and wind held over a substep.
 //! - Attitude loop: PX4's AttitudeControl (reduced attitude: tilt first, yaw mixed with
 //!   MC_YAW_WEIGHT, P gains, rate limits, yaw-rate feed-forward) -> rate PID (output angular

@@ -76,6 +76,14 @@ pub struct QuadModel {
     pub motor_tau_s: f64,
     /// True drag coefficient, 1/m.
     pub drag_coeff_per_m: f64,
+    /// Rotor drag (linear H-force) coefficient, 1/s.
+    pub rotor_drag_per_s: f64,
+    /// Whether the rotor drag scales with thrust / weight.
+    pub rotor_drag_thrust_scaled: bool,
+    /// Propeller radius, m.
+    pub prop_radius_m: f64,
+    /// Cap of the ground-effect multiplier (1: none).
+    pub ground_effect_max_gain: f64,
     /// Rotational damping, N m s/rad.
     pub rot_damping: Vector3<f64>,
     /// Rotor centres in FRD, m.
@@ -146,6 +154,10 @@ impl QuadModel {
             motor_max_n: thrust_max_n / 4.0,
             motor_tau_s: c.motor_time_constant_s,
             drag_coeff_per_m: c.drag_coeff_per_m,
+            rotor_drag_per_s: c.rotor_drag_per_s,
+            rotor_drag_thrust_scaled: c.rotor_drag_thrust_scaled,
+            prop_radius_m: c.prop_radius_m,
+            ground_effect_max_gain: c.ground_effect_max_gain,
             rot_damping: Vector3::from(c.rot_damping_nms_per_rad),
             rotors_frd_m: rotors,
             spin,
@@ -155,6 +167,13 @@ impl QuadModel {
             hull_frd_m: hull,
             alloc_inv,
         })
+    }
+
+    /// Ground-effect thrust multiplier of a rotor `height_m` above the surface under it
+    /// (Cheeseman-Bennett 1 / (1 - (R / 4z)^2), capped at `ground_effect_max_gain`; 1 far away
+    /// or with no surface under it).
+    pub fn ground_effect_gain(&self, height_m: Option<f64>) -> f64 {
+        ground_effect_gain(self.prop_radius_m, height_m, self.ground_effect_max_gain)
     }
 
     /// Body torque (FRD, N m) produced by the four motor thrusts (N).
@@ -200,6 +219,23 @@ impl QuadModel {
         }
         (f + d_y * k).map(|v| v.clamp(0.0, fmax))
     }
+}
+
+/// Cheeseman-Bennett ground effect: 1 / (1 - (R / 4z)^2) for a rotor of radius `radius_m` at
+/// `height_m` above the surface under it, capped at `cap` (also for z <= R / 4 and below);
+/// 1 without a surface under it or with `cap` <= 1.
+pub fn ground_effect_gain(radius_m: f64, height_m: Option<f64>, cap: f64) -> f64 {
+    let Some(z) = height_m else {
+        return 1.0;
+    };
+    if cap <= 1.0 || !z.is_finite() {
+        return 1.0;
+    }
+    let r = radius_m / (4.0 * z.max(1e-9));
+    if r >= 1.0 {
+        return cap;
+    }
+    (1.0 / (1.0 - r * r)).min(cap)
 }
 
 /// PX4-like attitude and rate controller with its state (rate integrator, derivative filter).
@@ -351,24 +387,39 @@ impl RigidState {
     }
 }
 
-/// Time derivative of the state for held motor commands (N) and wind (NED, m/s).
+/// Time derivative of the state for held motor commands (N), wind (NED, m/s) and per-rotor
+/// ground-effect gains (thrust multipliers, held over the step).
+///
+/// Forces: gravity, the rotors' thrust (motor thrust times the ground-effect gain) along body
+/// -z, quadratic drag -c |v_air| v_air, and rotor drag (the linear H-force) -k (v_air_body_x,
+/// v_air_body_y, 0) in the body frame (times thrust / weight when `rotor_drag_thrust_scaled`).
 pub fn derivative(
     m: &QuadModel,
     s: &RigidState,
     motor_cmd_n: &Vector4<f64>,
     wind_ned_mps: &Vector3<f64>,
+    gain: &Vector4<f64>,
 ) -> RigidState {
     let q = UnitQuaternion::new_normalize(s.q_ned_frd);
-    let thrust: f64 = s.motor_n.sum();
+    let rotor_n = s.motor_n.component_mul(gain);
+    let thrust: f64 = rotor_n.sum();
     let f_thrust_ned = q * Vector3::new(0.0, 0.0, -thrust);
     let v_air = s.v_ned_mps - wind_ned_mps;
-    let a = Vector3::new(0.0, 0.0, GRAVITY_MPS2) + f_thrust_ned / m.mass_kg
+    let mut a = Vector3::new(0.0, 0.0, GRAVITY_MPS2) + f_thrust_ned / m.mass_kg
         - v_air * (m.drag_coeff_per_m * v_air.norm());
+    if m.rotor_drag_per_s > 0.0 {
+        let v_b = q.inverse() * v_air;
+        let scale = if m.rotor_drag_thrust_scaled {
+            thrust / (m.mass_kg * GRAVITY_MPS2)
+        } else {
+            1.0
+        };
+        a -= q * Vector3::new(v_b.x, v_b.y, 0.0) * (m.rotor_drag_per_s * scale);
+    }
     let w = s.omega_frd_radps;
     let j = m.inertia_kgm2;
-    let tau = m.motor_torque(&s.motor_n)
-        - w.cross(&j.component_mul(&w))
-        - m.rot_damping.component_mul(&w);
+    let tau =
+        m.motor_torque(&rotor_n) - w.cross(&j.component_mul(&w)) - m.rot_damping.component_mul(&w);
     let w_dot = tau.component_div(&j);
     let q_dot = s.q_ned_frd * Quaternion::from_imag(w) * 0.5;
     RigidState {
@@ -380,19 +431,32 @@ pub fn derivative(
     }
 }
 
-/// One classical RK4 step of length `h` with held motor commands and wind; the quaternion is
-/// renormalised afterwards.
+/// One classical RK4 step of length `h` with held motor commands, wind and ground-effect gains;
+/// the quaternion is renormalised afterwards.
 pub fn rk4_step(
     m: &QuadModel,
     s: &RigidState,
     motor_cmd_n: &Vector4<f64>,
     wind_ned_mps: &Vector3<f64>,
+    gain: &Vector4<f64>,
     h: f64,
 ) -> RigidState {
-    let k1 = derivative(m, s, motor_cmd_n, wind_ned_mps);
-    let k2 = derivative(m, &s.add_scaled(&k1, h / 2.0), motor_cmd_n, wind_ned_mps);
-    let k3 = derivative(m, &s.add_scaled(&k2, h / 2.0), motor_cmd_n, wind_ned_mps);
-    let k4 = derivative(m, &s.add_scaled(&k3, h), motor_cmd_n, wind_ned_mps);
+    let k1 = derivative(m, s, motor_cmd_n, wind_ned_mps, gain);
+    let k2 = derivative(
+        m,
+        &s.add_scaled(&k1, h / 2.0),
+        motor_cmd_n,
+        wind_ned_mps,
+        gain,
+    );
+    let k3 = derivative(
+        m,
+        &s.add_scaled(&k2, h / 2.0),
+        motor_cmd_n,
+        wind_ned_mps,
+        gain,
+    );
+    let k4 = derivative(m, &s.add_scaled(&k3, h), motor_cmd_n, wind_ned_mps, gain);
     let mut out = RigidState {
         p_ned_m: s.p_ned_m
             + (k1.p_ned_m + (k2.p_ned_m + k3.p_ned_m) * 2.0 + k4.p_ned_m) * (h / 6.0),
@@ -433,10 +497,74 @@ mod tests {
             yaw_moment_per_thrust_m: 0.016,
             motor_time_constant_s: 0.03,
             drag_coeff_per_m: 0.035,
+            rotor_drag_per_s: 0.0,
+            rotor_drag_thrust_scaled: false,
+            ground_effect_max_gain: 1.0,
             rot_damping_nms_per_rad: [2e-4, 2e-4, 3e-4],
             gear_height_m: 0.05,
             gear_half_extent_m: [0.08, 0.07],
         }
+    }
+
+    /// Flies level-tilted at 20 deg (equal motors: no torque, the attitude holds) with the
+    /// collective holding the altitude, for 60 s; the final horizontal speed.
+    fn terminal_speed_at_20_deg(k: f64) -> f64 {
+        let c = QuadConfig {
+            rotor_drag_per_s: k,
+            ..cfg()
+        };
+        let m = QuadModel::new(&c).unwrap();
+        let tilt = 20f64.to_radians();
+        let mut s = RigidState {
+            p_ned_m: Vector3::zeros(),
+            v_ned_mps: Vector3::zeros(),
+            q_ned_frd: UnitQuaternion::from_euler_angles(0.0, -tilt, 0.0).into_inner(),
+            omega_frd_radps: Vector3::zeros(),
+            motor_n: Vector4::repeat(m.mass_kg * GRAVITY_MPS2 / 4.0),
+        };
+        let h = 1e-3;
+        let mut dz = 0.0;
+        for _ in 0..60_000 {
+            // Altitude hold (PI on the height): the vertical thrust balances gravity and the
+            // rotor drag's vertical part.
+            dz += s.v_ned_mps.z * h;
+            let t = m.mass_kg * (GRAVITY_MPS2 + 4.0 * s.v_ned_mps.z + 4.0 * dz) / tilt.cos();
+            let cmd = Vector4::repeat(t / 4.0);
+            s = rk4_step(&m, &s, &cmd, &Vector3::zeros(), &Vector4::repeat(1.0), h);
+        }
+        assert!(
+            s.v_ned_mps.z.abs() < 1e-3,
+            "altitude held: {}",
+            s.v_ned_mps.z
+        );
+        s.v_ned_mps.xy().norm()
+    }
+
+    /// Given the paper vehicle at a steady 20 deg tilt in still air, when it reaches its
+    /// terminal speed, then it is about 10.1 m/s with the quadratic drag alone (rotorpy's
+    /// figure) and markedly lower, about 6 m/s, with a rotor drag of k = 0.4 1/s.
+    #[test]
+    fn rotor_drag_lowers_the_terminal_speed_at_20_deg() {
+        let v0 = terminal_speed_at_20_deg(0.0);
+        let v1 = terminal_speed_at_20_deg(0.4);
+        assert!((v0 - 10.1).abs() < 0.15, "without rotor drag: {v0}");
+        assert!(v1 > 5.5 && v1 < 6.5, "with rotor drag: {v1}");
+    }
+
+    /// Given a 5-inch rotor, when it is at R, 2R, far above a surface or with none under it,
+    /// then the Cheeseman-Bennett gain is 1/(1 - 1/16), 1/(1 - 1/64), about 1 and 1; very close
+    /// it is capped; a cap of 1 disables it.
+    #[test]
+    fn ground_effect_gain_follows_cheeseman_bennett_with_a_cap() {
+        let r = 0.0635;
+        let g = |z: Option<f64>| ground_effect_gain(r, z, 1.3);
+        assert!((g(Some(r)) - 16.0 / 15.0).abs() < 1e-12);
+        assert!((g(Some(2.0 * r)) - 64.0 / 63.0).abs() < 1e-12);
+        assert!((g(Some(10.0)) - 1.0).abs() < 1e-5);
+        assert_eq!(g(None), 1.0);
+        assert_eq!(g(Some(0.01)), 1.3);
+        assert_eq!(g(Some(-0.01)), 1.3);
+        assert_eq!(ground_effect_gain(r, Some(r), 1.0), 1.0);
     }
 
     #[test]

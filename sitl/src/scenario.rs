@@ -12,6 +12,10 @@ use serde::{Deserialize, Deserializer};
 
 use crate::error::{InvalidValue, ScenarioError};
 
+fn one() -> f64 {
+    1.0
+}
+
 fn deg_to_rad<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     f64::deserialize(d).map(f64::to_radians)
 }
@@ -145,6 +149,19 @@ pub struct QuadConfig {
     pub motor_time_constant_s: f64,
     /// True quadratic drag coefficient c: a_drag = -c |v_air| v_air, 1/m.
     pub drag_coeff_per_m: f64,
+    /// Rotor drag (the linear H-force): in the body frame a horizontal acceleration
+    /// -k (v_air_body_x, v_air_body_y), added to the quadratic drag, 1/s (0: none).
+    #[serde(default)]
+    pub rotor_drag_per_s: f64,
+    /// Scale the rotor drag with the thrust over the weight (the H-force grows with the rotor
+    /// loading); `false`: constant k.
+    #[serde(default)]
+    pub rotor_drag_thrust_scaled: bool,
+    /// Cap of the ground-effect thrust multiplier 1 / (1 - (R / 4z)^2) (Cheeseman-Bennett, z the
+    /// rotor's height above the deck or the ground under it, R `prop_radius_m`); 1: no ground
+    /// effect.
+    #[serde(default = "one")]
+    pub ground_effect_max_gain: f64,
     /// Rotational damping torque per body rate about x, y, z, N m s/rad.
     pub rot_damping_nms_per_rad: [f64; 3],
     /// Height of the centre of mass above the landing-gear feet, m.
@@ -701,6 +718,13 @@ impl Scenario {
             C(0.5),
         )?;
         check("quad.drag_coeff_per_m", q.drag_coeff_per_m, C(0.0), C(2.0))?;
+        check("quad.rotor_drag_per_s", q.rotor_drag_per_s, C(0.0), C(5.0))?;
+        check(
+            "quad.ground_effect_max_gain",
+            q.ground_effect_max_gain,
+            C(1.0),
+            C(2.0),
+        )?;
         for (i, v) in q.rot_damping_nms_per_rad.iter().enumerate() {
             check(
                 &format!("quad.rot_damping_nms_per_rad[{i}]"),

@@ -486,7 +486,8 @@ impl World {
         };
         if airborne {
             let prev = self.x;
-            self.x = rk4_step(&self.model, &prev, &self.motor_cmd_n, &wind, h);
+            let gain = self.ground_effect(&plat0);
+            self.x = rk4_step(&self.model, &prev, &self.motor_cmd_n, &wind, &gain, h);
             self.a_ned_mps2 = (self.x.v_ned_mps - prev.v_ned_mps) / h;
             if -self.x.p_ned_m.z - self.model.gear_height_m > FLOWN_CLEARANCE_M {
                 self.has_flown = true;
@@ -498,7 +499,8 @@ impl World {
             self.x.motor_n += (self.motor_cmd_n - self.x.motor_n) * a;
             self.t_s = t1;
             self.hold_on_surface(&plat1);
-            if self.x.motor_n.sum() > self.model.mass_kg * GRAVITY_MPS2 {
+            let gain = self.ground_effect(&plat1);
+            if self.x.motor_n.component_mul(&gain).sum() > self.model.mass_kg * GRAVITY_MPS2 {
                 self.contact = Contact::Airborne;
                 self.mark_liftoff();
             }
@@ -516,6 +518,25 @@ impl World {
         if self.outcome.is_none() && self.t_s >= self.scn.limits.time_limit_s {
             self.outcome = Some(Outcome::TimedOut { t_s: self.t_s });
         }
+    }
+
+    /// Per-rotor ground-effect gains: each rotor's height above the deck when the deck is under
+    /// it, else above the ground.
+    fn ground_effect(&self, plat: &PlatformPose) -> Vector4<f64> {
+        if self.model.ground_effect_max_gain <= 1.0 {
+            return Vector4::repeat(1.0);
+        }
+        let q = UnitQuaternion::new_normalize(self.x.q_ned_frd);
+        Vector4::from_fn(|i, _| {
+            let w = self.x.p_ned_m + q * self.model.rotors_frd_m[i];
+            let r = plat.ned_to_plat(&w);
+            let height = if self.geometry.over_deck(r.x, r.y) && r.z <= 0.0 {
+                -r.z
+            } else {
+                -w.z
+            };
+            self.model.ground_effect_gain(Some(height))
+        })
     }
 
     /// After a soft first touchdown: Landed once disarmed on the deck for `landed_confirm_s`;

@@ -14,9 +14,12 @@ pub fn scenario(name: &str) -> Scenario {
 }
 
 /// The static scenario with the blowers off, no ambient wind and no gusts, and the idealised
-/// paper vehicle (thrust-to-weight 1.75 for every seed, an ideal battery).
+/// paper vehicle (thrust-to-weight 1.75 for every seed, an ideal battery, no rotor drag, no
+/// ground effect: the rigid body validated against rotorpy).
 pub fn calm() -> Scenario {
     let mut s = scenario("static");
+    s.quad.rotor_drag_per_s = 0.0;
+    s.quad.ground_effect_max_gain = 1.0;
     s.quad.thrust_to_weight = 1.75;
     s.quad.thrust_to_weight_spread = 0.0;
     s.battery = None;

@@ -294,7 +294,11 @@ fn rests_on_moving_deck() {
     }
     let plat = w.platform_pose();
     let st = w.quad_state();
-    assert!(w.outcome().is_some_and(|o| o.is_landed()), "{:?}", w.outcome());
+    assert!(
+        w.outcome().is_some_and(|o| o.is_landed()),
+        "{:?}",
+        w.outcome()
+    );
     assert!(plat.speed_mps > 0.99, "vehicle moving: {}", plat.speed_mps);
     let r1 = plat.ned_to_plat(&st.p_ned_m);
     assert!((r1 - r0).norm() < 1e-9, "{r0:?} -> {r1:?}");

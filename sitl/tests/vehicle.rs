@@ -165,3 +165,55 @@ fn the_battery_sags_the_thrust_and_sys_status_reports_it() {
     );
     assert!(sys.current_battery > 0);
 }
+
+/// Places a level quad at rest with its rotors `rotor_height_m` above the deck (platform frame
+/// x = `x_plat_m`, beside the deck when off it) on a constant thrust of `frac` x weight, and
+/// returns its vertical speed after 0.2 s (negative: rising).
+fn vz_after(s: &dynland_sitl::Scenario, x_plat_m: f64, rotor_height_m: f64, frac: f64) -> f64 {
+    use dynland_sitl::QuadInit;
+    use nalgebra::{UnitQuaternion, Vector3};
+    let mut w = World::new(s, 2).unwrap();
+    let plat = w.platform_pose();
+    let th = frac * w.hover_thrust_norm();
+    w.place_quad(QuadInit {
+        p_ned_m: plat.plat_to_ned(&Vector3::new(x_plat_m, 0.0, -rotor_height_m)),
+        v_ned_mps: Vector3::zeros(),
+        q_ned_frd: UnitQuaternion::from_euler_angles(0.0, 0.0, plat.heading_rad),
+        omega_frd_radps: Vector3::zeros(),
+        thrust_norm: th,
+    })
+    .unwrap();
+    w.set_armed(true);
+    w.set_setpoint(dynland_sitl::AttitudeSetpoint::level(plat.heading_rad, th))
+        .unwrap();
+    w.step(0.2).unwrap();
+    w.quad_state().v_ned_mps.z
+}
+
+/// Given the static deck and 0.97 x the hover thrust, when the quad starts with its rotors
+/// 6 cm above the deck, then the ground effect (gain about 1.075 there) lifts it; 6 cm above the
+/// deck's height but beside the deck (the ground 0.47 m under the rotors), or with the ground
+/// effect off, it sinks.
+#[test]
+fn ground_effect_acts_over_the_surface_under_the_rotors() {
+    let mut s = common::calm();
+    s.quad.ground_effect_max_gain = 1.3;
+    let over = vz_after(&s, -0.3, 0.06, 0.97);
+    let beside = vz_after(&s, -1.5, 0.06, 0.97);
+    s.quad.ground_effect_max_gain = 1.0;
+    let off = vz_after(&s, -0.3, 0.06, 0.97);
+    assert!(over < -0.02, "over the deck: vz {over}");
+    assert!(beside > 0.03, "beside the deck: vz {beside}");
+    assert!(off > 0.03, "no ground effect: vz {off}");
+}
+
+/// Given the shipped scenarios, then each has a rotor drag (absent from the app's model) and a
+/// ground effect.
+#[test]
+fn shipped_scenarios_have_rotor_drag_and_ground_effect() {
+    for name in ["moving", "static", "truck"] {
+        let s = common::scenario(name);
+        assert!(s.quad.rotor_drag_per_s > 0.2, "{name}");
+        assert!(s.quad.ground_effect_max_gain > 1.0, "{name}");
+    }
+}

@@ -230,7 +230,8 @@ fn gust_is_one_minus_cosine() {
 }
 
 /// In the world, a quad hovering 1.5 m behind the plate is pushed backwards by the blower drag
-/// (about c U^2 = 0.035 * 5.2^2 = 0.95 m/s^2 at rest) and the wind it sees fluctuates.
+/// (about c U^2 + k U = 0.035 * 5.2^2 + 0.4 * 5.2 = 3.0 m/s^2 at rest: quadratic and rotor drag)
+/// and the wind it sees fluctuates.
 #[test]
 fn quad_in_blower_field_is_pushed_back() {
     let s = common::scenario("static");
@@ -243,9 +244,9 @@ fn quad_in_blower_field_is_pushed_back() {
         seen.push(w.wind_at_quad().x);
     }
     let st = w.quad_state();
-    // 0.5 s at about 0.95 m/s^2: about 12 cm south (backwards), with gusts between 4 and 35 cm.
+    // 0.5 s at about 3 m/s^2: about 38 cm south (backwards), with gusts between 15 and 80 cm.
     let dx = p0.x - st.p_ned_m.x;
-    assert!(dx > 0.04 && dx < 0.35, "pushed {dx}");
+    assert!(dx > 0.15 && dx < 0.8, "pushed {dx}");
     let spread = seen.iter().cloned().fold(f64::MIN, f64::max)
         - seen.iter().cloned().fold(f64::MAX, f64::min);
     assert!(spread > 0.1, "turbulence spread {spread}");
