@@ -36,6 +36,7 @@
 
 pub mod battery;
 pub mod camera;
+pub mod clock;
 pub mod error;
 pub mod geo;
 pub mod gps;

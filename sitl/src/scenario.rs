@@ -412,6 +412,15 @@ pub struct AutopilotConfig {
     /// the vehicle's true hover thrust at start: `true * (1 + u)`, u uniform in [-e, e]
     /// (a PX4 whose hover-thrust estimate was saved at another battery state), fraction.
     pub hover_param_error_frac: f64,
+    /// Slowest rate of the autopilot's clock against the companion's local (wall) clock,
+    /// autopilot s per local s: PX4 SITL's lockstep time_boot_ms runs at 0.72-0.99x wall time.
+    /// The in-process campaign draws the rate uniformly in [min, max] per seed
+    /// ([`crate::clock::LocalClock`]); the real-time simulator binary ignores it.
+    pub clock_rate_min: f64,
+    /// Fastest rate of the autopilot's clock against the local clock.
+    pub clock_rate_max: f64,
+    /// The local clock reads a seeded offset uniform in [0, this] at the autopilot's boot, s.
+    pub local_clock_offset_max_s: f64,
 }
 
 /// How an interval bound is checked.
@@ -696,6 +705,24 @@ impl Scenario {
                 ap.hover_param_error_frac,
                 C(0.0),
                 C(0.5),
+            )?;
+            check(
+                "autopilot.clock_rate_min",
+                ap.clock_rate_min,
+                C(0.3),
+                C(1.5),
+            )?;
+            check(
+                "autopilot.clock_rate_max",
+                ap.clock_rate_max,
+                C(ap.clock_rate_min),
+                C(1.5),
+            )?;
+            check(
+                "autopilot.local_clock_offset_max_s",
+                ap.local_clock_offset_max_s,
+                C(0.0),
+                C(1.0e6),
             )?;
         }
         for (i, v) in q.inertia_kgm2.iter().enumerate() {

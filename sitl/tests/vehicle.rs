@@ -217,3 +217,27 @@ fn shipped_scenarios_have_rotor_drag_and_ground_effect() {
         assert!(s.quad.ground_effect_max_gain > 1.0, "{name}");
     }
 }
+
+/// Given the shipped scenarios' [autopilot] clock keys, when the local clocks of seeds 0..200
+/// are drawn, then each rate lies in [clock_rate_min, clock_rate_max] (all below 1: the
+/// autopilot's clock is slower than the companion's) and the offsets in [0, max], spread over
+/// those ranges; the same seed gives the same clock.
+#[test]
+fn the_local_clock_runs_faster_than_the_autopilot_by_a_seeded_factor() {
+    use dynland_sitl::clock::LocalClock;
+    for name in ["moving", "static", "truck"] {
+        let s = common::scenario(name);
+        let ap = s.autopilot.clone().expect("[autopilot]");
+        assert!(ap.clock_rate_max <= 1.0 && ap.clock_rate_min < ap.clock_rate_max);
+        let clocks: Vec<LocalClock> = (0..200).map(|seed| LocalClock::of(&s, seed)).collect();
+        for c in &clocks {
+            assert!(c.rate >= ap.clock_rate_min && c.rate <= ap.clock_rate_max, "{c:?}");
+            assert!(c.offset_s >= 0.0 && c.offset_s <= ap.local_clock_offset_max_s);
+        }
+        let lo = clocks.iter().map(|c| c.rate).fold(f64::MAX, f64::min);
+        let hi = clocks.iter().map(|c| c.rate).fold(f64::MIN, f64::max);
+        assert!(hi - lo > 0.8 * (ap.clock_rate_max - ap.clock_rate_min), "{lo}..{hi}");
+        assert_eq!(LocalClock::of(&s, 5), clocks[5]);
+        assert!(clocks.iter().filter(|c| c.offset_s > 1.0).count() > 150);
+    }
+}

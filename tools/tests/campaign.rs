@@ -67,6 +67,31 @@ fn bundled_scenarios_and_their_params_agree() {
     assert!(n >= 3, "{n} params files");
 }
 
+/// Given the moving scenario's autopilot clock (slower than the node's local clock by a seeded
+/// factor in [0.8, 1.0], with an offset), when a short flight runs, then the result records a
+/// rate below 1, the node flies on its estimate of the autopilot's time (TimeBase::Estimated),
+/// and that estimate is within 50 ms of the truth at every control tick after 2 s; the node's
+/// setpoints carry that time (their count over 9 simulated seconds is the control rate in local
+/// seconds, i.e. more than 50 Hz x 9 s when the clock is slow).
+#[test]
+fn the_node_flies_on_its_estimate_of_the_slow_autopilot_clock() {
+    at_root();
+    let opts = short_options(9.0);
+    let mut pipe = VisionPipeline::new(&opts.params).expect("pipeline");
+    let r = run_one(&opts, 0, &mut pipe).expect("run");
+    let rate = r.clock_rate.expect("a clock rate");
+    assert!((0.8..0.999).contains(&rate), "rate {rate}");
+    let err = r.clock_error_max_ms.expect("a clock error");
+    assert!(err < 50.0, "clock error {err} ms");
+    let hz = opts.params.control.rate_hz;
+    let expected = hz * r.sim_time_s / rate;
+    assert!(
+        (r.setpoints as f64) > 0.9 * expected && (r.setpoints as f64) < 1.1 * expected,
+        "{} setpoints, {expected:.0} expected",
+        r.setpoints
+    );
+}
+
 #[test]
 fn same_seed_gives_the_same_run_twice() {
     at_root();

@@ -244,6 +244,14 @@ pub struct RunResult {
     pub setpoint_hash: String,
     /// Setpoints sent.
     pub setpoints: u64,
+    /// The simulated companion clock: autopilot seconds per local second, and the largest error
+    /// of the node's estimated autopilot time at its control ticks once synced (2 s after boot),
+    /// ms.
+    #[serde(default)]
+    pub clock_rate: Option<f64>,
+    /// See `clock_rate`.
+    #[serde(default)]
+    pub clock_error_max_ms: Option<f64>,
     /// At End: the app's platform velocity estimate minus the truth (north, east), m/s.
     #[serde(default)]
     pub end_platform_velocity_error_mps: Option<[f64; 2]>,
@@ -311,6 +319,8 @@ impl RunResult {
             wall_s: 0.0,
             setpoint_hash: String::new(),
             setpoints: 0,
+            clock_rate: None,
+            clock_error_max_ms: None,
             end_platform_velocity_error_mps: None,
             end_est_rel_speed_mps: None,
             end_true_rel_speed_mps: None,

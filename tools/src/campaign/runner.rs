@@ -3,8 +3,13 @@
 //!
 //! It is the networked pair (`dynland-sitl` + `dynland fly`) with the transport and the clock
 //! swapped: every message is encoded to MAVLink 2 bytes and parsed back through in-memory
-//! datagram queues, and the clock is the world's ([`TimeBase::Lockstep`]: the world time is the
-//! autopilot's boot time). The world stepper is the simulator binary's; the companion node is the
+//! datagram queues, and the clock is simulated: the world time is the autopilot's boot time, and
+//! the node runs on a local ("wall") clock that runs faster than it by a seeded factor, with a
+//! seeded offset ([`LocalClock`], the scenario's `[autopilot]` clock keys), so it estimates the
+//! autopilot's time base from the message stamps ([`TimeBase::Estimated`]) exactly as
+//! `dynland fly` does against PX4 SITL's slow lockstep clock. Its control ticks are at its rate
+//! in local seconds; the figures (times after the first detection, ...) are in sim seconds.
+//! The world stepper is the simulator binary's; the companion node is the
 //! flight binary's; this file only moves bytes and frames between them and records the truth
 //! next to the app's view. The camera: at each frame the stepper says is due, the vision
 //! pipeline runs `vision_latency_s` later (the detector's run time) with the poses the app knows
@@ -24,6 +29,7 @@ use dynland::params::{ControllerVariant, Params};
 use dynland::planning::Objective;
 use dynland::vision::{Frame, PlatformPrior, VisionError, VisionPipeline};
 use dynland_sitl::camera::{CameraConfig, CameraError, Renderer};
+use dynland_sitl::clock::LocalClock;
 use dynland_sitl::link::{encode_v2, parse_datagram as sim_parse};
 use dynland_sitl::px4::RoverConfig;
 use dynland_sitl::{
@@ -131,6 +137,8 @@ struct Observed {
     vision_trace: Vec<VisionTraceRow>,
     hash: SetpointHash,
     setpoints: u64,
+    clock_rate: f64,
+    clock_error_max_s: Option<f64>,
     /// At End: platform velocity error (N, E), true relative speed, true offset in the platform
     /// frame.
     end_truth: Option<([f64; 2], f64, [f64; 3])>,
@@ -198,7 +206,8 @@ pub fn run_one(
     let mut renderer = Renderer::with_seed(&opts.camera, seed)?;
     let mut frame = Frame::new(opts.camera.width_px, opts.camera.height_px);
 
-    let mut node = CompanionNode::new(&opts.params, opts.variant, TimeBase::Lockstep, false)?;
+    let clock = LocalClock::of(&opts.scenario, seed);
+    let mut node = CompanionNode::new(&opts.params, opts.variant, TimeBase::Estimated, false)?;
     let mut out = NodeOutput::default();
     let mut enc = MavEncoder::new(opts.params.app.own_sysid);
     let mut counters = LinkCounters::default();
@@ -207,10 +216,14 @@ pub fn run_one(
     let mut to_sim: VecDeque<Vec<u8>> = VecDeque::new();
     let mut to_app: VecDeque<Vec<u8>> = VecDeque::new();
     let mut pending: Option<PendingFrame> = None;
-    let mut obs = Observed::default();
+    let mut obs = Observed {
+        clock_rate: clock.rate,
+        ..Observed::default()
+    };
 
+    // The node's control rate is in its local seconds.
     let ctrl_dt = 1.0 / opts.params.control.rate_hz;
-    let mut next_ctrl_s = 0.0;
+    let mut next_ctrl_local_s = clock.local_s(0.0);
     let mut ending: Option<f64> = None;
     let hard_limit_s = opts.scenario.limits.time_limit_s + opts.linger_s + 5.0;
     let push = |q: &mut VecDeque<Vec<u8>>, (oh, om): &(mavlink::MavHeader, MavMessage)| {
@@ -230,6 +243,7 @@ pub fn run_one(
         }
         sim.step(SHELL_DT_S, &mut step)?;
         let now = sim.time_s();
+        let local = clock.local_s(now);
         for m in step.autopilot.iter().chain(&step.rover) {
             push(&mut to_app, m)?;
         }
@@ -239,7 +253,7 @@ pub fn run_one(
             msgs.clear();
             parse_datagram(&d, &mut msgs, &mut counters);
             for (h, m) in &msgs {
-                node.on_message(now, h, m, &mut out);
+                node.on_message(local, h, m, &mut out);
             }
         }
 
@@ -249,6 +263,8 @@ pub fn run_one(
             .is_some_and(|p| p.detect_at_s <= now + 1e-9);
         if detect_due || (pending.is_some() && step.frame.is_some()) {
             if let Some(p) = pending.take() {
+                // The pipeline works in the autopilot time the node estimates (as in `fly`).
+                let ap_now = node.autopilot_time_s(local).unwrap_or(now);
                 detect(
                     opts,
                     &mut node,
@@ -257,7 +273,7 @@ pub fn run_one(
                     &scene,
                     &mut frame,
                     p,
-                    now,
+                    ap_now,
                     &mut obs,
                 )?;
             }
@@ -270,7 +286,8 @@ pub fn run_one(
             let w = sim.world();
             let pp = w.platform_pose();
             pending = Some(PendingFrame {
-                detect_at_s: now + opts.vision_latency_s,
+                // The detector's run time is wall (local) time.
+                detect_at_s: now + opts.vision_latency_s * clock.rate,
                 platform_ne_m: pp.p_ned_m.xy(),
                 platform_heading_rad: pp.heading_rad,
                 range_m: (w.quad_state().p_ned_m - pp.p_ned_m).norm(),
@@ -279,9 +296,16 @@ pub fn run_one(
         }
 
         // App: control tick (and its heartbeat).
-        if now + 1e-9 >= next_ctrl_s {
-            next_ctrl_s += ctrl_dt;
-            node.tick(now, &mut out);
+        if local + 1e-9 >= next_ctrl_local_s {
+            next_ctrl_local_s += ctrl_dt;
+            node.tick(local, &mut out);
+            if now > 2.0 {
+                let e = node
+                    .autopilot_time_s(local)
+                    .map_or(f64::NAN, |t| (t - now).abs());
+                let m = obs.clock_error_max_s.get_or_insert(0.0);
+                *m = if e.is_nan() { f64::NAN } else { m.max(e) };
+            }
             if opts.trace {
                 trace_tick(&node, &out, sim.world(), now, &mut obs);
             }
@@ -539,6 +563,8 @@ fn result(
     r.wall_s = wall0.elapsed().as_secs_f64();
     r.setpoint_hash = obs.hash.hex();
     r.setpoints = obs.setpoints;
+    r.clock_rate = Some(obs.clock_rate);
+    r.clock_error_max_ms = obs.clock_error_max_s.map(|e| e * 1e3);
     r.end_platform_velocity_error_mps = obs.end_truth.map(|e| e.0);
     r.end_est_rel_speed_mps = st.est_rel_speed_mps;
     r.end_true_rel_speed_mps = obs.end_truth.map(|e| e.1);
