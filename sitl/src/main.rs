@@ -106,9 +106,10 @@ struct Cli {
     /// UNINIT and arming is TEMPORARILY_REJECTED (PX4 SIH: about 3-5 s; 0: ready at once).
     #[arg(long, default_value_t = 3.0)]
     ready_after_s: f64,
-    /// Rate of LOCAL_POSITION_NED, ATTITUDE_QUATERNION and ATTITUDE, Hz.
-    #[arg(long, default_value_t = 50.0)]
-    telemetry_hz: f64,
+    /// Rate of LOCAL_POSITION_NED, ATTITUDE_QUATERNION and ATTITUDE, Hz (default: PX4's
+    /// onboard-link rates, 30, 50 and 145 Hz; SET_MESSAGE_INTERVAL changes them at run time).
+    #[arg(long)]
+    telemetry_hz: Option<f64>,
     /// Simulated seconds the links stay up after the outcome is decided (landed, crashed,
     /// timed out) before the process exits.
     #[arg(long, default_value_t = 1.0)]
@@ -204,9 +205,11 @@ fn run(cli: &Cli) -> Result<ExitCode, RunError> {
         ready_after_s: cli.ready_after_s,
         ..Px4Config::default()
     };
-    px4_cfg.rates.local_position_ned_hz = cli.telemetry_hz;
-    px4_cfg.rates.attitude_quaternion_hz = cli.telemetry_hz;
-    px4_cfg.rates.attitude_hz = cli.telemetry_hz;
+    if let Some(hz) = cli.telemetry_hz {
+        px4_cfg.rates.local_position_ned_hz = hz;
+        px4_cfg.rates.attitude_quaternion_hz = hz;
+        px4_cfg.rates.attitude_hz = hz;
+    }
     let mut sim = WorldStepper::new(
         &scenario,
         cli.seed,

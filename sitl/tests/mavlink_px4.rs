@@ -478,27 +478,45 @@ fn telemetry_rates_and_timestamps() {
                 MavMessage::EXTENDED_SYS_STATE(_) => "EXTENDED_SYS_STATE",
                 MavMessage::SYS_STATUS(_) => "SYS_STATUS",
                 MavMessage::ATTITUDE_TARGET(_) => "ATTITUDE_TARGET",
+                MavMessage::ATTITUDE(_) => "ATTITUDE",
                 _ => "other",
             };
             *counts.entry(name).or_default() += 1;
         }
     }
+    // PX4's onboard-link defaults: LOCAL_POSITION_NED ~30 Hz, ATTITUDE_QUATERNION 50 Hz,
+    // ATTITUDE ~145 Hz (as often as the 500 Hz tick allows), HEARTBEAT 1 Hz, no
+    // EXTENDED_SYS_STATE unless requested.
     assert_eq!(counts["HEARTBEAT"], 2);
     assert_eq!(counts["SYS_STATUS"], 2);
     assert!(
-        (99..=101).contains(&counts["LOCAL_POSITION_NED"]),
+        (59..=61).contains(&counts["LOCAL_POSITION_NED"]),
         "{counts:?}"
     );
     assert!(
         (99..=101).contains(&counts["ATTITUDE_QUATERNION"]),
         "{counts:?}"
     );
-    assert!(
-        (9..=11).contains(&counts["EXTENDED_SYS_STATE"]),
-        "{counts:?}"
-    );
+    assert!((240..=292).contains(&counts["ATTITUDE"]), "{counts:?}");
+    assert!(!counts.contains_key("EXTENDED_SYS_STATE"), "{counts:?}");
     assert!(counts["ATTITUDE_TARGET"] >= 40);
-    assert!((1970..=1998).contains(&last_lpn_ms), "{last_lpn_ms}");
+    assert!((1960..=1998).contains(&last_lpn_ms), "{last_lpn_ms}");
+    // Requested at 5 Hz: streamed.
+    let req = cmd(
+        MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+        [245.0, 200_000.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    assert_eq!(result(&mut e, 2.0, &req), MavResult::MAV_RESULT_ACCEPTED);
+    let mut ess = 0;
+    for i in 1000..2000 {
+        let t = f64::from(i) * 0.002;
+        ess += e
+            .tick(t, &truth)
+            .iter()
+            .filter(|(_, m)| matches!(m, MavMessage::EXTENDED_SYS_STATE(_)))
+            .count();
+    }
+    assert!((9..=11).contains(&ess), "{ess}");
 }
 
 #[test]

@@ -166,8 +166,13 @@ fn binary_handshake_climb_and_clean_exit_over_udp() {
     sock.set_nonblocking(true).unwrap();
     let mut seen = Seen::default();
 
-    // The sim has no configured peer: it answers once we talk.
+    // The sim has no configured peer: it answers once we talk. EXTENDED_SYS_STATE only streams
+    // when asked for (as on PX4's onboard link).
     send(&sock, &heartbeat());
+    send(
+        &sock,
+        &command(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, 245.0, 200_000.0, 0.0),
+    );
     run_for(&sock, &mut seen, Duration::from_millis(1500), None);
     let hb = seen.heartbeat.clone().expect("no HEARTBEAT from system 1");
     assert_eq!(hb.mavtype, MavType::MAV_TYPE_QUADROTOR);
@@ -219,10 +224,10 @@ fn binary_handshake_climb_and_clean_exit_over_udp() {
     let z1 = seen.lpn.last().unwrap().1;
     assert!(z1 < z0 - 0.3, "did not climb: z {z0} -> {z1}");
     assert_eq!(seen.landed, Some(MavLandedState::MAV_LANDED_STATE_IN_AIR));
-    // ~50 Hz LOCAL_POSITION_NED with increasing time_boot_ms.
+    // ~30 Hz LOCAL_POSITION_NED (PX4's onboard default) with increasing time_boot_ms.
     let got = &seen.lpn[n0..];
     assert!(
-        got.len() >= 60,
+        got.len() >= 36,
         "only {} LOCAL_POSITION_NED in 1.5 s",
         got.len()
     );

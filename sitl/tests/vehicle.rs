@@ -231,12 +231,18 @@ fn the_local_clock_runs_faster_than_the_autopilot_by_a_seeded_factor() {
         assert!(ap.clock_rate_max <= 1.0 && ap.clock_rate_min < ap.clock_rate_max);
         let clocks: Vec<LocalClock> = (0..200).map(|seed| LocalClock::of(&s, seed)).collect();
         for c in &clocks {
-            assert!(c.rate >= ap.clock_rate_min && c.rate <= ap.clock_rate_max, "{c:?}");
+            assert!(
+                c.rate >= ap.clock_rate_min && c.rate <= ap.clock_rate_max,
+                "{c:?}"
+            );
             assert!(c.offset_s >= 0.0 && c.offset_s <= ap.local_clock_offset_max_s);
         }
         let lo = clocks.iter().map(|c| c.rate).fold(f64::MAX, f64::min);
         let hi = clocks.iter().map(|c| c.rate).fold(f64::MIN, f64::max);
-        assert!(hi - lo > 0.8 * (ap.clock_rate_max - ap.clock_rate_min), "{lo}..{hi}");
+        assert!(
+            hi - lo > 0.8 * (ap.clock_rate_max - ap.clock_rate_min),
+            "{lo}..{hi}"
+        );
         assert_eq!(LocalClock::of(&s, 5), clocks[5]);
         assert!(clocks.iter().filter(|c| c.offset_s > 1.0).count() > 150);
     }

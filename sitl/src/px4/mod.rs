@@ -115,15 +115,19 @@ pub struct StreamRates {
     pub home_position_hz: f64,
 }
 
+/// PX4's defaults on an onboard-mode MAVLink link (the offboard port), as measured on PX4 SITL
+/// v1.17 (SIH): LOCAL_POSITION_NED about 29 Hz (30 here), ATTITUDE about 145 Hz,
+/// ATTITUDE_QUATERNION 50 Hz, HEARTBEAT 1 Hz, and EXTENDED_SYS_STATE not streamed unless
+/// requested (MAV_CMD_SET_MESSAGE_INTERVAL).
 impl Default for StreamRates {
     fn default() -> Self {
         Self {
             heartbeat_hz: 1.0,
             sys_status_hz: 1.0,
-            extended_sys_state_hz: 5.0,
-            local_position_ned_hz: 50.0,
+            extended_sys_state_hz: 0.0,
+            local_position_ned_hz: 30.0,
             attitude_quaternion_hz: 50.0,
-            attitude_hz: 50.0,
+            attitude_hz: 145.0,
             attitude_target_hz: 25.0,
             global_position_int_hz: 10.0,
             home_position_hz: 0.5,
