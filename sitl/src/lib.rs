@@ -16,7 +16,10 @@
 //!   (3e-3, 3e-3, 5e-3) kg m^2, PX4 X layout, first-order motor lag (30 ms), per-motor thrust
 //!   0..T_max/4; normalised collective thrust maps linearly to 0..T_max (hover = 1/1.75).
 //!   Quadratic drag a = -c |v - v_wind| (v - v_wind) with the true c from the scenario
-//!   (default 0.035 1/m), small linear rotational damping. RK4 with equal substeps
+//!   (default 0.035 1/m), small linear rotational damping; rotor drag (the linear H-force,
+//!   body-frame horizontal -k v_air, optionally times thrust / weight) and Cheeseman-Bennett
+//!   ground effect per rotor over the deck or the ground (both from the scenario; off by
+//!   default). RK4 with equal substeps
 //!   <= `sim.max_substep_s` (1 ms); motor commands and wind held over a substep.
 //! - Attitude loop: PX4's AttitudeControl (reduced attitude: tilt first, yaw mixed with
 //!   MC_YAW_WEIGHT, P gains, rate limits, yaw-rate feed-forward) -> rate PID (output angular
@@ -25,9 +28,15 @@
 //! - Contact: flat ground at z = 0 and the deck; while resting the quad is held level (friction
 //!   holds it, no sinking), on the deck it rides along rigidly; it lifts off when the total
 //!   thrust exceeds the weight. Plate collision: 21 points on the rotor discs crossing the plate.
-//! - Outcome: latched at the first event; a crash disarms the motors.
+//! - Battery ([`battery`]): a seeded initial state of charge, drained with the flight; the
+//!   thrust at a given command scales with the square of the loaded voltage.
+//! - Outcome: a crash is latched at once (and disarms the motors); a soft first touchdown on
+//!   the deck becomes Landed only when the quad is disarmed on the deck and still there
+//!   `limits.landed_confirm_s` later (leaving the deck before that: BouncedOff).
 
+pub mod battery;
 pub mod camera;
+pub mod clock;
 pub mod error;
 pub mod geo;
 pub mod gps;

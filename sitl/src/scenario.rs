@@ -12,6 +12,10 @@ use serde::{Deserialize, Deserializer};
 
 use crate::error::{InvalidValue, ScenarioError};
 
+fn one() -> f64 {
+    1.0
+}
+
 fn deg_to_rad<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     f64::deserialize(d).map(f64::to_radians)
 }
@@ -48,6 +52,16 @@ pub struct Scenario {
     pub wind: WindConfig,
     /// Ground-vehicle GPS.
     pub gps: GpsConfig,
+    /// The flight battery (`[battery]`); absent: an ideal one (thrust never sags).
+    #[serde(default)]
+    pub battery: Option<BatteryConfig>,
+    /// The autopilot's estimation errors on its telemetry (`[telemetry]`, see
+    /// [`crate::px4::ekf`]); absent: the telemetry is the truth.
+    #[serde(default)]
+    pub telemetry: Option<TelemetryConfig>,
+    /// The emulated autopilot's deviations from the vehicle (`[autopilot]`); absent: none.
+    #[serde(default)]
+    pub autopilot: Option<AutopilotConfig>,
     /// The quad's camera (`[camera]`, the keys of a `--camera-config` file); absent: the
     /// default camera. A `--camera-config` file given to the simulator replaces it.
     #[serde(default)]
@@ -82,6 +96,12 @@ pub struct LimitsConfig {
     pub max_distance_from_platform_m: f64,
     /// Height above the ground beyond which the run is out of bounds, m.
     pub max_height_m: f64,
+    /// A soft first contact becomes `Landed` only when the quad is still on the deck this long
+    /// after it was disarmed on it, s.
+    pub landed_confirm_s: f64,
+    /// Between the first contact and that, feet higher than this above the deck (or leaving its
+    /// bounds) is `BouncedOff`, m.
+    pub bounce_max_height_m: f64,
 }
 
 /// Geodetic origin of the local NED frame.
@@ -111,8 +131,12 @@ pub struct QuadConfig {
     pub paper_start_height_m: f64,
     /// Mass, kg.
     pub mass_kg: f64,
-    /// Maximum total thrust / weight.
+    /// Nominal maximum total thrust / weight (full battery, no load).
     pub thrust_to_weight: f64,
+    /// Seeded spread of the thrust-to-weight ratio: each world draws
+    /// `thrust_to_weight * (1 + u)`, u uniform in [-spread, spread] (fraction; 0: the nominal).
+    #[serde(default)]
+    pub thrust_to_weight_spread: f64,
     /// Principal moments of inertia about body x, y, z, kg m^2.
     pub inertia_kgm2: [f64; 3],
     /// Rotor centre offsets |x| (forward) and |y| (right) from the centre of mass in FRD, m.
@@ -125,6 +149,19 @@ pub struct QuadConfig {
     pub motor_time_constant_s: f64,
     /// True quadratic drag coefficient c: a_drag = -c |v_air| v_air, 1/m.
     pub drag_coeff_per_m: f64,
+    /// Rotor drag (the linear H-force): in the body frame a horizontal acceleration
+    /// -k (v_air_body_x, v_air_body_y), added to the quadratic drag, 1/s (0: none).
+    #[serde(default)]
+    pub rotor_drag_per_s: f64,
+    /// Scale the rotor drag with the thrust over the weight (the H-force grows with the rotor
+    /// loading); `false`: constant k.
+    #[serde(default)]
+    pub rotor_drag_thrust_scaled: bool,
+    /// Cap of the ground-effect thrust multiplier 1 / (1 - (R / 4z)^2) (Cheeseman-Bennett, z the
+    /// rotor's height above the deck or the ground under it, R `prop_radius_m`); 1: no ground
+    /// effect.
+    #[serde(default = "one")]
+    pub ground_effect_max_gain: f64,
     /// Rotational damping torque per body rate about x, y, z, N m s/rad.
     pub rot_damping_nms_per_rad: [f64; 3],
     /// Height of the centre of mass above the landing-gear feet, m.
@@ -315,6 +352,77 @@ pub struct GpsConfig {
     pub latency_s: f64,
 }
 
+/// The flight battery ([`crate::battery`] has the model).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BatteryConfig {
+    /// Cells in series.
+    pub cells: u32,
+    /// Open-circuit cell voltage when full, V.
+    pub cell_full_v: f64,
+    /// Open-circuit cell voltage when empty, V.
+    pub cell_empty_v: f64,
+    /// Lower bound of the seeded initial state of charge, fraction.
+    pub initial_soc_min: f64,
+    /// Upper bound of the seeded initial state of charge, fraction.
+    pub initial_soc_max: f64,
+    /// State of charge drained per second at the hover current, 1/s.
+    pub hover_drain_per_s: f64,
+    /// Current at hover thrust, A.
+    pub hover_current_a: f64,
+    /// Internal resistance of the pack, ohm.
+    pub internal_resistance_ohm: f64,
+}
+
+/// EKF2-like errors of the autopilot's estimate ([`crate::px4::ekf`] has the model).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TelemetryConfig {
+    /// White position noise per sample and axis, 1 sigma, m.
+    pub pos_noise_m: f64,
+    /// Velocity error (Gauss-Markov), 1 sigma per axis, m/s.
+    pub vel_noise_mps: f64,
+    /// Correlation time of the velocity error, s.
+    pub vel_noise_tau_s: f64,
+    /// Time constant of the position error's pull-back (leaky integral of the velocity error), s.
+    pub pos_from_vel_tau_s: f64,
+    /// Horizontal position bias (Gauss-Markov), 1 sigma per axis, m.
+    pub pos_bias_xy_sigma_m: f64,
+    /// Correlation time of the horizontal bias, s.
+    pub pos_bias_xy_tau_s: f64,
+    /// Vertical (baro) offset at boot, uniform in +- this, m.
+    pub baro_offset_max_m: f64,
+    /// Vertical random-walk drift, m per square root of a second.
+    pub baro_drift_m_per_sqrt_s: f64,
+    /// Attitude noise (Gauss-Markov), 1 sigma per body axis, degrees in the file and here.
+    pub att_noise_deg: f64,
+    /// Correlation time of the attitude noise, s.
+    pub att_noise_tau_s: f64,
+    /// Roll and pitch bias, uniform in +- this, degrees.
+    pub att_bias_max_deg: f64,
+    /// Yaw (heading) bias, uniform in +- this, degrees.
+    pub yaw_bias_max_deg: f64,
+}
+
+/// How the emulated autopilot differs from the simulated vehicle (seeded per world).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AutopilotConfig {
+    /// Relative error of the MPC_THR_HOVER parameter the autopilot reports (PARAM_VALUE) against
+    /// the vehicle's true hover thrust at start: `true * (1 + u)`, u uniform in [-e, e]
+    /// (a PX4 whose hover-thrust estimate was saved at another battery state), fraction.
+    pub hover_param_error_frac: f64,
+    /// Slowest rate of the autopilot's clock against the companion's local (wall) clock,
+    /// autopilot s per local s: PX4 SITL's lockstep time_boot_ms runs at 0.72-0.99x wall time.
+    /// The in-process campaign draws the rate uniformly in [min, max] per seed
+    /// ([`crate::clock::LocalClock`]); the real-time simulator binary ignores it.
+    pub clock_rate_min: f64,
+    /// Fastest rate of the autopilot's clock against the local clock.
+    pub clock_rate_max: f64,
+    /// The local clock reads a seeded offset uniform in [0, this] at the autopilot's boot, s.
+    pub local_clock_offset_max_s: f64,
+}
+
 /// How an interval bound is checked.
 #[derive(Clone, Copy)]
 enum Bound {
@@ -453,6 +561,18 @@ impl Scenario {
             C(1.0e4),
         )?;
         check("limits.max_height_m", l.max_height_m, O(0.0), C(1.0e4))?;
+        check(
+            "limits.landed_confirm_s",
+            l.landed_confirm_s,
+            C(0.0),
+            C(60.0),
+        )?;
+        check(
+            "limits.bounce_max_height_m",
+            l.bounce_max_height_m,
+            O(0.0),
+            C(5.0),
+        )?;
 
         let o = &self.origin;
         check_deg("origin.lat_deg", o.lat_rad, C(-89.0), C(89.0))?;
@@ -472,6 +592,139 @@ impl Scenario {
         )?;
         check("quad.mass_kg", q.mass_kg, O(0.0), C(100.0))?;
         check("quad.thrust_to_weight", q.thrust_to_weight, O(1.0), C(10.0))?;
+        check(
+            "quad.thrust_to_weight_spread",
+            q.thrust_to_weight_spread,
+            C(0.0),
+            C(0.5),
+        )?;
+        if q.thrust_to_weight * (1.0 - q.thrust_to_weight_spread) <= 1.05 {
+            return Err(rule(
+                "quad.thrust_to_weight_spread",
+                q.thrust_to_weight_spread,
+                "small enough that thrust_to_weight * (1 - spread) > 1.05",
+            ));
+        }
+        if let Some(b) = &self.battery {
+            check("battery.cells", f64::from(b.cells), C(1.0), C(14.0))?;
+            check("battery.cell_full_v", b.cell_full_v, O(0.0), C(5.0))?;
+            check(
+                "battery.cell_empty_v",
+                b.cell_empty_v,
+                O(0.0),
+                O(b.cell_full_v),
+            )?;
+            check("battery.initial_soc_min", b.initial_soc_min, O(0.0), C(1.0))?;
+            check(
+                "battery.initial_soc_max",
+                b.initial_soc_max,
+                C(b.initial_soc_min),
+                C(1.0),
+            )?;
+            check(
+                "battery.hover_drain_per_s",
+                b.hover_drain_per_s,
+                C(0.0),
+                C(0.1),
+            )?;
+            check(
+                "battery.hover_current_a",
+                b.hover_current_a,
+                O(0.0),
+                C(500.0),
+            )?;
+            check(
+                "battery.internal_resistance_ohm",
+                b.internal_resistance_ohm,
+                C(0.0),
+                C(1.0),
+            )?;
+        }
+        if let Some(t) = &self.telemetry {
+            check("telemetry.pos_noise_m", t.pos_noise_m, C(0.0), C(1.0))?;
+            check("telemetry.vel_noise_mps", t.vel_noise_mps, C(0.0), C(1.0))?;
+            check(
+                "telemetry.vel_noise_tau_s",
+                t.vel_noise_tau_s,
+                O(0.0),
+                C(100.0),
+            )?;
+            check(
+                "telemetry.pos_from_vel_tau_s",
+                t.pos_from_vel_tau_s,
+                O(0.0),
+                C(1000.0),
+            )?;
+            check(
+                "telemetry.pos_bias_xy_sigma_m",
+                t.pos_bias_xy_sigma_m,
+                C(0.0),
+                C(5.0),
+            )?;
+            check(
+                "telemetry.pos_bias_xy_tau_s",
+                t.pos_bias_xy_tau_s,
+                O(0.0),
+                C(3600.0),
+            )?;
+            check(
+                "telemetry.baro_offset_max_m",
+                t.baro_offset_max_m,
+                C(0.0),
+                C(10.0),
+            )?;
+            check(
+                "telemetry.baro_drift_m_per_sqrt_s",
+                t.baro_drift_m_per_sqrt_s,
+                C(0.0),
+                C(1.0),
+            )?;
+            check("telemetry.att_noise_deg", t.att_noise_deg, C(0.0), C(10.0))?;
+            check(
+                "telemetry.att_noise_tau_s",
+                t.att_noise_tau_s,
+                O(0.0),
+                C(100.0),
+            )?;
+            check(
+                "telemetry.att_bias_max_deg",
+                t.att_bias_max_deg,
+                C(0.0),
+                C(10.0),
+            )?;
+            check(
+                "telemetry.yaw_bias_max_deg",
+                t.yaw_bias_max_deg,
+                C(0.0),
+                C(30.0),
+            )?;
+        }
+        if let Some(ap) = &self.autopilot {
+            check(
+                "autopilot.hover_param_error_frac",
+                ap.hover_param_error_frac,
+                C(0.0),
+                C(0.5),
+            )?;
+            check(
+                "autopilot.clock_rate_min",
+                ap.clock_rate_min,
+                C(0.3),
+                C(1.5),
+            )?;
+            check(
+                "autopilot.clock_rate_max",
+                ap.clock_rate_max,
+                C(ap.clock_rate_min),
+                C(1.5),
+            )?;
+            check(
+                "autopilot.local_clock_offset_max_s",
+                ap.local_clock_offset_max_s,
+                C(0.0),
+                C(1.0e6),
+            )?;
+        }
         for (i, v) in q.inertia_kgm2.iter().enumerate() {
             check(&format!("quad.inertia_kgm2[{i}]"), *v, O(0.0), C(10.0))?;
         }
@@ -492,6 +745,13 @@ impl Scenario {
             C(0.5),
         )?;
         check("quad.drag_coeff_per_m", q.drag_coeff_per_m, C(0.0), C(2.0))?;
+        check("quad.rotor_drag_per_s", q.rotor_drag_per_s, C(0.0), C(5.0))?;
+        check(
+            "quad.ground_effect_max_gain",
+            q.ground_effect_max_gain,
+            C(1.0),
+            C(2.0),
+        )?;
         for (i, v) in q.rot_damping_nms_per_rad.iter().enumerate() {
             check(
                 &format!("quad.rot_damping_nms_per_rad[{i}]"),

@@ -7,7 +7,8 @@
 //! 1. the autopilot's events since the last step are taken (for the shell to log);
 //! 2. the world is driven by the emulated autopilot's outputs (armed, attitude setpoint);
 //! 3. the physics advances `dt` (substepped by the world);
-//! 4. the autopilot's telemetry at the new time, from the world's truth;
+//! 4. the autopilot's telemetry at the new time, from its estimate of the world's truth (the
+//!    scenario's `[telemetry]` errors, [`crate::px4::ekf`]);
 //! 5. the ground vehicle's HEARTBEAT and one GLOBAL_POSITION_INT per GPS fix the world made;
 //! 6. the camera: at each frame time, the poses to render the frame from (the truth at its
 //!    exposure), whether a bundle tag is fully in view, and the world's first-visibility time.
@@ -18,6 +19,7 @@
 use crate::camera::{BodyState, CameraConfig, PlatformPose as CameraPlatformPose, Renderer};
 use crate::camera::{CameraError, SceneGeometry};
 use crate::geo::GeodeticOrigin;
+use crate::px4::ekf::EkfErrors;
 use crate::px4::{
     AttitudeCommand, GlobalPosition, Outgoing, Px4Config, Px4ConfigError, Px4Emulator, Px4Event,
     RoverConfig, RoverEmulator, RoverFix, VehicleTruth,
@@ -25,11 +27,13 @@ use crate::px4::{
 use crate::quad::AttitudeSetpoint;
 use crate::scenario::Scenario;
 use crate::view::{camera_poses, scene_of};
-use crate::world::{ContactState, World};
+use crate::world::{seeded_spread, ContactState, World};
 use crate::SitlError;
 use mavlink::dialects::common::MavMessage;
 use mavlink::MavHeader;
 use nalgebra::Vector3;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 
 /// Setup failures of a [`WorldStepper`].
 #[derive(Debug, thiserror::Error)]
@@ -53,7 +57,9 @@ pub enum StepperError {
 pub struct StepperConfig {
     /// The emulated autopilot.
     pub px4: Px4Config,
-    /// Use the world's hover thrust for the emulator's MPC_THR_HOVER (its own AUTO modes).
+    /// Use the world's hover thrust for the emulator's own AUTO modes (PX4's converged hover
+    /// estimate); MPC_THR_HOVER (PARAM_VALUE) is then that value with the scenario's seeded
+    /// `autopilot.hover_param_error_frac`, unless `px4.hover_param_norm` says what it is.
     pub px4_hover_from_world: bool,
     /// The ground vehicle's MAVLink side.
     pub rover: RoverConfig,
@@ -125,6 +131,7 @@ pub struct WorldStepper {
     world: World,
     origin: GeodeticOrigin,
     px4: Px4Emulator,
+    ekf: Option<EkfErrors>,
     rover: RoverEmulator,
     camera: Option<CameraSchedule>,
 }
@@ -136,13 +143,27 @@ impl WorldStepper {
         let origin = world.geodetic_origin();
         let mut px4_cfg = cfg.px4;
         if cfg.px4_hover_from_world {
-            px4_cfg.hover_thrust_norm = world.hover_thrust_norm();
+            let hover = world.hover_thrust_norm();
+            px4_cfg.hover_thrust_norm = hover;
+            // MPC_THR_HOVER as saved by a PX4 at another battery state (stream 5), unless the
+            // shell says what it is.
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            rng.set_stream(5);
+            let err = scenario
+                .autopilot
+                .as_ref()
+                .map_or(0.0, |a| a.hover_param_error_frac);
+            let e = seeded_spread(&mut rng, err);
+            if px4_cfg.hover_param_norm.is_none() && err > 0.0 {
+                px4_cfg.hover_param_norm = Some((hover * (1.0 + e)).clamp(0.05, 0.95));
+            }
         }
         if cfg.rover.system_id == px4_cfg.system_id {
             return Err(StepperError::SameSystemId(cfg.rover.system_id));
         }
         let px4 = Px4Emulator::new(&px4_cfg)?;
         let rover = RoverEmulator::new(&cfg.rover);
+        let ekf = scenario.telemetry.as_ref().map(|t| EkfErrors::new(t, seed));
         let camera = match &cfg.camera {
             None => None,
             Some(c) => {
@@ -160,6 +181,7 @@ impl WorldStepper {
             world,
             origin,
             px4,
+            ekf,
             rover,
             camera,
         })
@@ -202,7 +224,16 @@ impl WorldStepper {
         self.world.step(dt_s)?;
         let now = self.world.time_s();
         let truth = truth_of(&self.world, &self.origin);
-        out.autopilot.extend(self.px4.tick(now, &truth));
+        let estimate = match self.ekf.as_mut() {
+            Some(e) => {
+                e.advance(dt_s);
+                let mut est = e.estimate(&truth);
+                est.global = Some(global_of(&self.origin, &est.p_ned_m));
+                est
+            }
+            None => truth,
+        };
+        out.autopilot.extend(self.px4.tick(now, &estimate));
         out.rover.extend(self.rover.tick(now));
         while let Some(fix) = self.world.poll_gps() {
             let p = Vector3::new(fix.p_ne_m.x, fix.p_ne_m.y, fix.d_m);
@@ -262,8 +293,17 @@ pub fn to_world_setpoint(c: &AttitudeCommand) -> AttitudeSetpoint {
     }
 }
 
-/// What the emulated autopilot's estimator would know: the world's truth (and its geodetic
-/// position through the scenario's origin).
+fn global_of(origin: &GeodeticOrigin, p_ned_m: &Vector3<f64>) -> GlobalPosition {
+    let g = origin.ned_to_geodetic(p_ned_m);
+    GlobalPosition {
+        lat_deg: g.lat_rad.to_degrees(),
+        lon_deg: g.lon_rad.to_degrees(),
+        alt_m: g.alt_m,
+    }
+}
+
+/// The world's truth as the autopilot's state (and its geodetic position through the scenario's
+/// origin), before the estimator's errors.
 pub fn truth_of(world: &World, origin: &GeodeticOrigin) -> VehicleTruth {
     let s = world.quad_state();
     let g = origin.ned_to_geodetic(&s.p_ned_m);
@@ -278,5 +318,6 @@ pub fn truth_of(world: &World, origin: &GeodeticOrigin) -> VehicleTruth {
             lon_deg: g.lon_rad.to_degrees(),
             alt_m: g.alt_m,
         }),
+        battery: world.battery(),
     }
 }

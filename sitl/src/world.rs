@@ -1,9 +1,10 @@
 //! The steppable world: quadrotor + ground vehicle with its platform + wind + GPS + outcome.
 
 use nalgebra::{UnitQuaternion, Vector2, Vector3, Vector4};
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::battery::{Battery, BatteryReading};
 use crate::error::{ScenarioError, SitlError};
 use crate::geo::GeodeticOrigin;
 use crate::gps::{GpsFix, GpsSim};
@@ -109,6 +110,7 @@ pub struct World {
     gv: GroundVehicle,
     wind: WindField,
     gps: GpsSim,
+    battery: Option<Battery>,
     t_s: f64,
     /// Kahan compensation of the world-time sum.
     t_comp_s: f64,
@@ -121,6 +123,10 @@ pub struct World {
     first_liftoff_s: Option<f64>,
     has_flown: bool,
     first_tag_visible_s: Option<f64>,
+    /// The first soft deck contact, waiting for the disarm on the deck.
+    touchdown: Option<Touchdown>,
+    /// Since when the quad is disarmed on the deck after `touchdown`, s.
+    disarmed_on_deck_s: Option<f64>,
     outcome: Option<Outcome>,
 }
 
@@ -134,6 +140,13 @@ fn tilt_of(q: &UnitQuaternion<f64>) -> f64 {
     z.z.clamp(-1.0, 1.0).acos()
 }
 
+/// `u * spread` with u uniform in [-1, 1] (always one draw, so that the stream does not depend
+/// on the spread).
+pub(crate) fn seeded_spread(rng: &mut ChaCha8Rng, spread: f64) -> f64 {
+    let u: f64 = rng.random_range(-1.0..=1.0);
+    u * spread
+}
+
 impl World {
     /// A world at t = 0: the quad disarmed on the ground at its start point, the ground vehicle at
     /// rest at its start pose. `seed` drives every random number (turbulence, GPS noise).
@@ -144,7 +157,20 @@ impl World {
                 source,
             })
         })?;
-        let model = QuadModel::new(&scenario.quad)?;
+        // The vehicle as built: its thrust-to-weight drawn around the nominal (stream 3).
+        let mut rng_vehicle = ChaCha8Rng::seed_from_u64(seed);
+        rng_vehicle.set_stream(3);
+        let mut quad_cfg = scenario.quad.clone();
+        quad_cfg.thrust_to_weight *=
+            1.0 + seeded_spread(&mut rng_vehicle, quad_cfg.thrust_to_weight_spread);
+        let model = QuadModel::new(&quad_cfg)?;
+        let battery = scenario.battery.as_ref().map(|b| {
+            let u: f64 = rng_vehicle.random_range(0.0..=1.0);
+            Battery::new(
+                b,
+                b.initial_soc_min + (b.initial_soc_max - b.initial_soc_min) * u,
+            )
+        });
         let mut rng_wind = ChaCha8Rng::seed_from_u64(seed);
         rng_wind.set_stream(1);
         let mut rng_gps = ChaCha8Rng::seed_from_u64(seed);
@@ -173,6 +199,7 @@ impl World {
             gv,
             wind: WindField::new(&scenario.wind, rng_wind),
             gps,
+            battery,
             t_s: 0.0,
             t_comp_s: 0.0,
             x,
@@ -187,6 +214,8 @@ impl World {
             first_liftoff_s: None,
             has_flown: false,
             first_tag_visible_s: None,
+            touchdown: None,
+            disarmed_on_deck_s: None,
             outcome: None,
             model,
             scn: scenario.clone(),
@@ -203,9 +232,29 @@ impl World {
         &self.model
     }
 
-    /// Normalised collective thrust that balances the weight (1 / thrust_to_weight).
+    /// The vehicle's thrust-to-weight ratio as drawn for this seed (full battery, no load).
+    pub fn thrust_to_weight(&self) -> f64 {
+        self.model.thrust_max_n / (self.model.mass_kg * GRAVITY_MPS2)
+    }
+
+    /// Normalised collective thrust that balances the weight now: 1 / thrust_to_weight, over the
+    /// battery's thrust scale at hover load and its present charge.
     pub fn hover_thrust_norm(&self) -> f64 {
-        self.model.mass_kg * GRAVITY_MPS2 / self.model.thrust_max_n
+        let k = self
+            .battery
+            .as_ref()
+            .map_or(1.0, Battery::thrust_scale_at_hover);
+        self.model.mass_kg * GRAVITY_MPS2 / (self.model.thrust_max_n * k)
+    }
+
+    /// The battery's voltage, current and charge (`None`: the scenario has an ideal battery).
+    pub fn battery(&self) -> Option<BatteryReading> {
+        self.battery.as_ref().map(Battery::reading)
+    }
+
+    /// The battery's thrust scale now (1: ideal battery): motor thrust per command.
+    pub fn thrust_scale(&self) -> f64 {
+        self.battery.as_ref().map_or(1.0, Battery::thrust_scale)
     }
 
     /// World time, s.
@@ -383,6 +432,12 @@ impl World {
         self.outcome
     }
 
+    /// The first soft touchdown while its outcome is not decided yet (the quad must be disarmed
+    /// on the deck and stay there `limits.landed_confirm_s`).
+    pub fn pending_touchdown(&self) -> Option<Touchdown> {
+        self.touchdown.filter(|_| self.outcome.is_none())
+    }
+
     /// Advances the world by `dt_s` in equal internal substeps no longer than
     /// `sim.max_substep_s`.
     pub fn step(&mut self, dt_s: f64) -> Result<(), SitlError> {
@@ -410,8 +465,10 @@ impl World {
                 h,
                 airborne,
             );
+            // The commands are the full-battery thrusts; the battery delivers a share of them.
             self.model
                 .mix(self.setpoint.thrust_norm * self.model.thrust_max_n, &tau)
+                * self.thrust_scale()
         } else {
             Vector4::zeros()
         };
@@ -429,7 +486,8 @@ impl World {
         };
         if airborne {
             let prev = self.x;
-            self.x = rk4_step(&self.model, &prev, &self.motor_cmd_n, &wind, h);
+            let gain = self.ground_effect(&plat0);
+            self.x = rk4_step(&self.model, &prev, &self.motor_cmd_n, &wind, &gain, h);
             self.a_ned_mps2 = (self.x.v_ned_mps - prev.v_ned_mps) / h;
             if -self.x.p_ned_m.z - self.model.gear_height_m > FLOWN_CLEARANCE_M {
                 self.has_flown = true;
@@ -441,14 +499,76 @@ impl World {
             self.x.motor_n += (self.motor_cmd_n - self.x.motor_n) * a;
             self.t_s = t1;
             self.hold_on_surface(&plat1);
-            if self.x.motor_n.sum() > self.model.mass_kg * GRAVITY_MPS2 {
+            let gain = self.ground_effect(&plat1);
+            if self.x.motor_n.component_mul(&gain).sum() > self.model.mass_kg * GRAVITY_MPS2 {
                 self.contact = Contact::Airborne;
                 self.mark_liftoff();
             }
         }
+        if let Some(b) = self.battery.as_mut() {
+            let load = if self.armed {
+                self.x.motor_n.sum() / (self.model.mass_kg * GRAVITY_MPS2)
+            } else {
+                0.0
+            };
+            b.advance(load, h);
+        }
+        self.confirm_landing(&plat1);
         self.gps.sample_if_due(self.t_s, &plat1);
         if self.outcome.is_none() && self.t_s >= self.scn.limits.time_limit_s {
             self.outcome = Some(Outcome::TimedOut { t_s: self.t_s });
+        }
+    }
+
+    /// Per-rotor ground-effect gains: each rotor's height above the deck when the deck is under
+    /// it, else above the ground.
+    fn ground_effect(&self, plat: &PlatformPose) -> Vector4<f64> {
+        if self.model.ground_effect_max_gain <= 1.0 {
+            return Vector4::repeat(1.0);
+        }
+        let q = UnitQuaternion::new_normalize(self.x.q_ned_frd);
+        Vector4::from_fn(|i, _| {
+            let w = self.x.p_ned_m + q * self.model.rotors_frd_m[i];
+            let r = plat.ned_to_plat(&w);
+            let height = if self.geometry.over_deck(r.x, r.y) && r.z <= 0.0 {
+                -r.z
+            } else {
+                -w.z
+            };
+            self.model.ground_effect_gain(Some(height))
+        })
+    }
+
+    /// After a soft first touchdown: Landed once disarmed on the deck for `landed_confirm_s`;
+    /// BouncedOff when the quad rises off the deck or leaves its bounds first.
+    fn confirm_landing(&mut self, plat: &PlatformPose) {
+        let Some(td) = self.touchdown else {
+            return;
+        };
+        if self.outcome.is_some() {
+            return;
+        }
+        let lim = &self.scn.limits;
+        match self.contact {
+            Contact::Deck { .. } => {
+                if self.armed {
+                    self.disarmed_on_deck_s = None;
+                } else {
+                    let since = *self.disarmed_on_deck_s.get_or_insert(self.t_s);
+                    if self.t_s - since >= lim.landed_confirm_s - 1e-9 {
+                        self.outcome = Some(Outcome::Landed(td));
+                    }
+                }
+            }
+            Contact::Airborne => {
+                self.disarmed_on_deck_s = None;
+                let r = plat.ned_to_plat(&self.x.p_ned_m);
+                let height = -r.z - self.model.gear_height_m;
+                if height > lim.bounce_max_height_m || !self.geometry.over_deck(r.x, r.y) {
+                    self.crash(CrashReason::BouncedOff, Some(td));
+                }
+            }
+            Contact::Ground { .. } => self.crash(CrashReason::BouncedOff, Some(td)),
         }
     }
 
@@ -579,8 +699,9 @@ impl World {
                 || td.v_rel_horiz_mps > lim.touchdown_max_horiz_speed_mps
             {
                 self.crash(CrashReason::HardTouchdown, Some(td));
-            } else if self.outcome.is_none() {
-                self.outcome = Some(Outcome::Landed(td));
+            } else if self.touchdown.is_none() {
+                // Not landed yet: on the deck when disarmed, and still there a moment later.
+                self.touchdown = Some(td);
             }
             let r = plat1.ned_to_plat(&self.x.p_ned_m);
             self.contact = Contact::Deck {

@@ -12,6 +12,7 @@
 //! and reads back [`Px4Emulator::armed`] and [`Px4Emulator::attitude_command`] to drive the world.
 
 pub mod control;
+pub mod ekf;
 pub mod mode;
 pub mod params;
 pub mod rover;
@@ -114,15 +115,19 @@ pub struct StreamRates {
     pub home_position_hz: f64,
 }
 
+/// PX4's defaults on an onboard-mode MAVLink link (the offboard port), as measured on PX4 SITL
+/// v1.17 (SIH): LOCAL_POSITION_NED about 29 Hz (30 here), ATTITUDE about 145 Hz,
+/// ATTITUDE_QUATERNION 50 Hz, HEARTBEAT 1 Hz, and EXTENDED_SYS_STATE not streamed unless
+/// requested (MAV_CMD_SET_MESSAGE_INTERVAL).
 impl Default for StreamRates {
     fn default() -> Self {
         Self {
             heartbeat_hz: 1.0,
             sys_status_hz: 1.0,
-            extended_sys_state_hz: 5.0,
-            local_position_ned_hz: 50.0,
+            extended_sys_state_hz: 0.0,
+            local_position_ned_hz: 30.0,
             attitude_quaternion_hz: 50.0,
-            attitude_hz: 50.0,
+            attitude_hz: 145.0,
             attitude_target_hz: 25.0,
             global_position_int_hz: 10.0,
             home_position_hz: 0.5,
@@ -158,8 +163,17 @@ pub struct Px4Config {
     pub takeoff_alt_m: f64,
     /// Takeoff climb speed, m/s (MPC_TKO_SPEED).
     pub takeoff_speed_mps: f64,
-    /// Ground contact time before the land detector says landed, s.
+    /// Hysteresis of each land-detector stage (ground contact, maybe landed, landed), s
+    /// (PX4: about 0.3 s each).
     pub land_detect_s: f64,
+    /// Largest |vz| of the estimate for ground contact, m/s (LNDMC_Z_VEL_MAX).
+    pub land_z_vel_max_mps: f64,
+    /// Largest horizontal speed of the estimate (local NED) for "landed", m/s
+    /// (LNDMC_XY_VEL_MAX): on a deck moving faster, PX4 never says landed.
+    pub land_xy_vel_max_mps: f64,
+    /// Minimum collective thrust (MPC_THR_MIN); "low thrust" for the land detector is below
+    /// `min + 0.3 (hover - min)`.
+    pub thrust_min_norm: f64,
     /// Auto-disarm after landing, s; 0 disables (COM_DISARM_LAND). AUTO.LAND disarms at once.
     pub disarm_land_s: f64,
     /// Auto-disarm when armed on the ground without taking off, s; 0 disables (COM_DISARM_PRFLT).
@@ -191,6 +205,9 @@ impl Default for Px4Config {
             takeoff_alt_m: 2.5,
             takeoff_speed_mps: 1.5,
             land_detect_s: 0.3,
+            land_z_vel_max_mps: 0.5,
+            land_xy_vel_max_mps: 1.5,
+            thrust_min_norm: 0.12,
             disarm_land_s: 2.0,
             disarm_preflight_s: 10.0,
             initial_mode: Px4Mode::AutoLoiter,
@@ -229,6 +246,17 @@ impl Px4Config {
         check("takeoff_speed_mps", v, v > 0.0, "> 0")?;
         let v = self.land_detect_s;
         check("land_detect_s", v, v >= 0.0, ">= 0")?;
+        let v = self.land_z_vel_max_mps;
+        check("land_z_vel_max_mps", v, v > 0.0, "> 0")?;
+        let v = self.land_xy_vel_max_mps;
+        check("land_xy_vel_max_mps", v, v > 0.0, "> 0")?;
+        let v = self.thrust_min_norm;
+        check(
+            "thrust_min_norm",
+            v,
+            (0.0..h).contains(&v),
+            "in [0, hover_thrust_norm)",
+        )?;
         let v = self.disarm_land_s;
         check("disarm_land_s", v, v >= 0.0, ">= 0")?;
         let v = self.disarm_preflight_s;
@@ -262,8 +290,8 @@ pub struct GlobalPosition {
     pub alt_m: f64,
 }
 
-/// The vehicle's true state as the emulated estimator reports it (PX4 SITL's EKF is taken as
-/// perfect).
+/// The vehicle's state as the emulated estimator reports it: the truth, or the truth with
+/// [`ekf::EkfErrors`] applied by the shell.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VehicleTruth {
     /// Position, local NED m.
@@ -278,6 +306,8 @@ pub struct VehicleTruth {
     pub in_contact: bool,
     /// Geodetic position, when the shell knows the local frame's origin.
     pub global: Option<GlobalPosition>,
+    /// The battery (SYS_STATUS); `None`: a full 4S pack at 16.2 V, current unknown.
+    pub battery: Option<crate::battery::BatteryReading>,
 }
 
 impl VehicleTruth {
@@ -290,6 +320,7 @@ impl VehicleTruth {
             omega_frd_radps: Vector3::zeros(),
             in_contact,
             global: None,
+            battery: None,
         }
     }
 }
@@ -434,6 +465,8 @@ pub struct Px4Emulator {
     landed: LandedState,
     on_ground: bool,
     contact_since_s: Option<f64>,
+    maybe_landed_since_s: Option<f64>,
+    landed_raw_since_s: Option<f64>,
     airborne_since_s: Option<f64>,
     landed_since_s: Option<f64>,
     // Offboard stream bookkeeping.
@@ -467,6 +500,8 @@ impl Px4Emulator {
             landed: LandedState::OnGround,
             on_ground: true,
             contact_since_s: None,
+            maybe_landed_since_s: None,
+            landed_raw_since_s: None,
             airborne_since_s: None,
             landed_since_s: Some(0.0),
             last_setpoint_s: None,
@@ -960,27 +995,50 @@ impl Px4Emulator {
         out
     }
 
-    fn update_land_detector(&mut self, now_s: f64, truth: &VehicleTruth) {
-        if truth.in_contact {
+    /// PX4's multicopter land detector (LNDMC_*), from the estimate and the thrust it commands,
+    /// never from the world's contact flag: ground contact = low thrust (or a blocked descent
+    /// in AUTO.LAND) and |vz| < LNDMC_Z_VEL_MAX; maybe landed = ground contact and horizontal
+    /// speed < LNDMC_XY_VEL_MAX; landed = maybe landed; each stage held for `land_detect_s`.
+    /// Disarmed is landed. Takeoff: no ground contact for 0.1 s while armed.
+    fn update_land_detector(&mut self, now_s: f64, est: &VehicleTruth) {
+        let c = &self.cfg;
+        let h = c.land_detect_s;
+        let low_thrust = self.command.thrust_norm
+            <= c.thrust_min_norm + 0.3 * (c.hover_thrust_norm - c.thrust_min_norm);
+        let vz = est.v_ned_mps.z.abs();
+        let blocked_descent =
+            self.mode == Px4Mode::AutoLand && vz < 0.3 * c.land_speed_mps.max(0.1);
+        let contact_raw = (low_thrust || blocked_descent) && vz < c.land_z_vel_max_mps;
+        let slow_xy = est.v_ned_mps.xy().norm() < c.land_xy_vel_max_mps;
+        let held = |since: &mut Option<f64>, cond: bool| -> bool {
+            if cond {
+                now_s - *since.get_or_insert(now_s) >= h - 1e-9
+            } else {
+                *since = None;
+                false
+            }
+        };
+        let ground_contact = held(&mut self.contact_since_s, contact_raw);
+        let maybe_landed = held(&mut self.maybe_landed_since_s, ground_contact && slow_xy);
+        let landed = !self.armed || held(&mut self.landed_raw_since_s, maybe_landed);
+        if landed {
             self.airborne_since_s = None;
-            let since = *self.contact_since_s.get_or_insert(now_s);
-            if !self.on_ground && now_s - since >= self.cfg.land_detect_s {
+            if !self.on_ground {
                 self.on_ground = true;
                 self.landed_since_s = Some(now_s);
                 if self.armed {
                     self.statustext(MavSeverity::MAV_SEVERITY_INFO, "Landing detected");
                 }
             }
+        } else if contact_raw {
+            self.airborne_since_s = None;
         } else {
-            self.contact_since_s = None;
             let since = *self.airborne_since_s.get_or_insert(now_s);
-            if self.on_ground && (now_s - since >= 0.1 || !self.armed) {
+            if self.on_ground && now_s - since >= 0.1 {
                 self.on_ground = false;
                 self.landed_since_s = None;
-                if self.armed {
-                    self.flown_since_arm = true;
-                    self.statustext(MavSeverity::MAV_SEVERITY_INFO, "Takeoff detected");
-                }
+                self.flown_since_arm = true;
+                self.statustext(MavSeverity::MAV_SEVERITY_INFO, "Takeoff detected");
             }
         }
         self.landed = if self.on_ground {
@@ -1224,9 +1282,15 @@ impl Px4Emulator {
                     onboard_control_sensors_enabled: sensors,
                     onboard_control_sensors_health: health,
                     load: 200,
-                    voltage_battery: 16_200,
-                    current_battery: -1,
-                    battery_remaining: 100,
+                    voltage_battery: t.battery.map_or(16_200, |b| {
+                        (b.voltage_v * 1000.0).round().clamp(0.0, 65_534.0) as u16
+                    }),
+                    current_battery: t.battery.map_or(-1, |b| {
+                        (b.current_a * 100.0).round().clamp(0.0, 32_767.0) as i16
+                    }),
+                    battery_remaining: t.battery.map_or(100, |b| {
+                        (b.remaining_frac * 100.0).round().clamp(0.0, 100.0) as i8
+                    }),
                     drop_rate_comm: 0,
                     errors_comm: 0,
                     errors_count1: 0,
