@@ -180,7 +180,7 @@ pub struct VehicleSnapshot {
 pub struct PlatformSnapshot {
     /// Estimate at the current time.
     pub state: PlatformState,
-    /// Time of the newest accepted measurement, s.
+    /// Validity time of the newest measurement received (fused or gated out), s.
     pub t_last_measurement_s: f64,
     /// Position 1-sigma of the estimate, m.
     pub sigma_pos_m: f64,

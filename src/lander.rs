@@ -143,6 +143,10 @@ pub struct Lander {
     descending: bool,
     /// The deck's height in the local frame, measured by the tag poses.
     deck: DeckHeight,
+    /// Validity time of the newest platform measurement received (fused or gated out), s: the
+    /// platform's data are stale when nothing arrives; gated-out data grow the estimate's
+    /// uncertainty instead, which the divergence failsafe watches.
+    last_received_s: Option<f64>,
 }
 
 impl Lander {
@@ -171,6 +175,7 @@ impl Lander {
             hover_since_s: None,
             descending: false,
             deck: DeckHeight::new(&params.platform),
+            last_received_s: None,
         })
     }
 
@@ -178,6 +183,7 @@ impl Lander {
     pub fn reset(&mut self) {
         self.ekf.reset();
         self.deck.reset();
+        self.last_received_s = None;
         self.fsm.reset();
         self.planner.reset();
         self.blsc.reset();
@@ -308,6 +314,9 @@ impl Lander {
         for &i in &order[..n] {
             let m = &input.measurements[i];
             let out = self.ekf.update(now_s, m);
+            if !matches!(out, UpdateOutcome::TooOld | UpdateOutcome::Ignored) {
+                self.last_received_s = Some(self.last_received_s.map_or(m.t_s, |t| t.max(m.t_s)));
+            }
             let ok = matches!(
                 out,
                 UpdateOutcome::Accepted { .. }
@@ -352,7 +361,11 @@ impl Lander {
             home_ned_m: self.home_ned_m.unwrap_or_else(Vector3::zeros),
             platform: platform.map(|e| PlatformSnapshot {
                 state: e.state,
-                t_last_measurement_s: self.ekf.status().t_last_s,
+                t_last_measurement_s: self
+                    .last_received_s
+                    .map_or(self.ekf.status().t_last_s, |t| {
+                        t.max(self.ekf.status().t_last_s)
+                    }),
                 sigma_pos_m: e.sigma_pos_max_m(),
                 diverged: self.ekf.diverged_at(now_s),
             }),

@@ -135,6 +135,11 @@ pub struct VehicleParams {
     pub drag_coeff_hat_per_m: f64,
     /// c-tilde: bound on |c - c-hat|, 1/m.
     pub drag_coeff_err_bound_per_m: f64,
+    /// k-hat: rotor drag (the rotors' linear H-force, absent from the paper's model),
+    /// f = k V_xy on the horizontal air velocity, 1/s.
+    pub rotor_drag_hat_per_s: f64,
+    /// k-tilde: bound on |k - k-hat|, 1/s.
+    pub rotor_drag_err_bound_per_s: f64,
 }
 
 /// Frame in which the blower table gives the air velocity.
@@ -198,6 +203,12 @@ pub struct ControlParams {
     pub hover_adapt_gain_per_s: f64,
     /// Bound on |d̂|, m/s² (3 covers a hover thrust 30 % off).
     pub hover_adapt_max_mps2: f64,
+    /// Horizontal adaptation gain γ_xy: the estimate d̂_xy of an unmodelled horizontal
+    /// acceleration (drag the model lacks, a wind-profile error) follows ḋ̂ = γ_xy s_xy in
+    /// flight, 1/s (0: off, the paper's BLSC).
+    pub disturbance_adapt_gain_xy_per_s: f64,
+    /// Bound on |d̂_xy| per axis, m/s².
+    pub disturbance_adapt_max_xy_mps2: f64,
     /// Landing, near the deck: tilt limit that replaces `vehicle.max_tilt_deg` (file key
     /// `touchdown_max_tilt_deg`): the feet must meet the deck nearly level.
     #[serde(rename = "touchdown_max_tilt_deg", deserialize_with = "deg_to_rad")]
@@ -733,6 +744,12 @@ impl Params {
             v.drag_coeff_err_bound_per_m,
             5.0,
         )?;
+        nonneg("vehicle.rotor_drag_hat_per_s", v.rotor_drag_hat_per_s, 5.0)?;
+        nonneg(
+            "vehicle.rotor_drag_err_bound_per_s",
+            v.rotor_drag_err_bound_per_s,
+            5.0,
+        )?;
 
         let pf = &self.platform;
         nonneg("platform.deck_height_m", pf.deck_height_m, 10.0)?;
@@ -818,6 +835,16 @@ impl Params {
             20.0,
         )?;
         nonneg("control.hover_adapt_max_mps2", c.hover_adapt_max_mps2, 9.0)?;
+        nonneg(
+            "control.disturbance_adapt_gain_xy_per_s",
+            c.disturbance_adapt_gain_xy_per_s,
+            20.0,
+        )?;
+        nonneg(
+            "control.disturbance_adapt_max_xy_mps2",
+            c.disturbance_adapt_max_xy_mps2,
+            9.0,
+        )?;
         check_range(
             "control.touchdown_max_tilt_deg",
             c.touchdown_max_tilt_rad.to_degrees(),

@@ -4,12 +4,14 @@
 //!
 //! - sliding surface (paper: s = dx̃/dt + λ x̃):  sᵢ = ṽᵢ + λᵢ p̃ᵢ;
 //! - control law (paper eq. u):  aᵢ = ẍ_d,ᵢ − λᵢ ṽᵢ − f̂ᵢ − Kᵢ sat(sᵢ / Φᵢ);
-//! - drag model:  f̂ = ĉ ‖V‖ V, with V the air velocity relative to the UAV. The paper writes
+//! - drag model:  f̂ = ĉ ‖V‖ V + k̂ V_xy, with V the air velocity relative to the UAV (the
+//!   second term, the rotors' linear H-force on the horizontal air velocity, is not in the
+//!   paper: a real vehicle has it, and without it the feed-forward falls short in a headwind). The paper writes
 //!   V = v + v_w; here V = v_w − v in NED (wind minus ground velocity), the same quantity with the
 //!   signs of our frame, so f̂ is the drag acceleration itself (it pushes along V);
 //! - gain:  Kᵢ = F̄ᵢ + ηᵢ (β ≈ 1), F̄ᵢ = max over ± of
-//!   |(ĉ + c̃) ‖V ± 2σ u_w‖ (V ± 2σ u_w)ᵢ − ĉ ‖V‖ Vᵢ|, the bound on |f − f̂| for the 2σ
-//!   turbulence along the wind direction u_w and the drag-coefficient error c̃; capped at
+//!   |f_{ĉ+c̃, k̂+k̃}(V ± 2σ u_w)ᵢ − f̂ᵢ|, the bound on |f − f̂| for the 2σ turbulence along the
+//!   wind direction u_w and the coefficient errors c̃, k̃; capped at
 //!   `k_max_mps2`.
 //!
 //! Variant `turbulent` uses the wind model (v_w(l), σ(l) from [`super::wind`]); variant `standard`
@@ -94,6 +96,8 @@ pub struct BlscStatus {
     pub ticks: u64,
     /// The vertical disturbance estimate d̂ (NED, + down), m/s².
     pub d_hat_z_mps2: f64,
+    /// Horizontal disturbance estimate d̂_xy (north, east), m/s².
+    pub d_hat_xy_mps2: [f64; 2],
     /// The hover thrust the controller flies with, b̂'s plus d̂: h (1 + d̂ / g).
     pub hover_thrust_est_norm: f64,
     /// Ticks with |s| outside the boundary layer on some axis.
@@ -131,17 +135,22 @@ pub struct Blsc {
     k_max: f64,
     c_hat: f64,
     c_tilde: f64,
+    k_rd_hat: f64,
+    k_rd_tilde: f64,
     wind: WindModel,
     mapper: AttitudeMapper,
     adapt_gain: f64,
     adapt_max: f64,
     d_hat_z: f64,
+    adapt_gain_xy: f64,
+    adapt_max_xy: f64,
+    d_hat_xy: nalgebra::Vector2<f64>,
     last_now_s: Option<f64>,
     status: BlscStatus,
 }
 
-fn drag(c: f64, v: &Vector3<f64>) -> Vector3<f64> {
-    v * (c * v.norm())
+fn drag(c: f64, k: f64, v: &Vector3<f64>) -> Vector3<f64> {
+    v * (c * v.norm()) + Vector3::new(k * v.x, k * v.y, 0.0)
 }
 
 impl Blsc {
@@ -162,11 +171,16 @@ impl Blsc {
             k_max: c.k_max_mps2,
             c_hat: params.vehicle.drag_coeff_hat_per_m,
             c_tilde: params.vehicle.drag_coeff_err_bound_per_m,
+            k_rd_hat: params.vehicle.rotor_drag_hat_per_s,
+            k_rd_tilde: params.vehicle.rotor_drag_err_bound_per_s,
             wind: WindModel::new(&params.wind),
             mapper: AttitudeMapper::new(&params.vehicle),
             adapt_gain: c.hover_adapt_gain_per_s,
             adapt_max: c.hover_adapt_max_mps2,
             d_hat_z: 0.0,
+            adapt_gain_xy: c.disturbance_adapt_gain_xy_per_s,
+            adapt_max_xy: c.disturbance_adapt_max_xy_mps2,
+            d_hat_xy: nalgebra::Vector2::zeros(),
             last_now_s: None,
             status: BlscStatus {
                 turbulent: variant == ControllerVariant::Turbulent,
@@ -213,6 +227,7 @@ impl Blsc {
     /// Clears the counters and the vertical estimate.
     pub fn reset(&mut self) {
         self.d_hat_z = 0.0;
+        self.d_hat_xy = nalgebra::Vector2::zeros();
         self.last_now_s = None;
         self.status = BlscStatus {
             turbulent: self.variant == ControllerVariant::Turbulent,
@@ -228,10 +243,11 @@ impl Blsc {
         sigma_mps: f64,
         u_w: &Vector3<f64>,
     ) -> (Vector3<f64>, Vector3<f64>) {
-        let f_hat = drag(self.c_hat, v_air);
+        let f_hat = drag(self.c_hat, self.k_rd_hat, v_air);
         let c_up = self.c_hat + self.c_tilde;
-        let plus = (drag(c_up, &(v_air + u_w * (2.0 * sigma_mps))) - f_hat).abs();
-        let minus = (drag(c_up, &(v_air - u_w * (2.0 * sigma_mps))) - f_hat).abs();
+        let k_up = self.k_rd_hat + self.k_rd_tilde;
+        let plus = (drag(c_up, k_up, &(v_air + u_w * (2.0 * sigma_mps))) - f_hat).abs();
+        let minus = (drag(c_up, k_up, &(v_air - u_w * (2.0 * sigma_mps))) - f_hat).abs();
         (f_hat, plus.sup(&minus))
     }
 
@@ -276,6 +292,14 @@ impl Blsc {
         let mut a_cmd =
             r.a_ned_mps2 - self.lambda.component_mul(&e_v) - f_hat - k.component_mul(&sat);
         a_cmd.z -= self.d_hat_z;
+        if input.adapt == Adapt::Full && self.adapt_gain_xy > 0.0 {
+            let m = self.adapt_max_xy;
+            for i in 0..2 {
+                self.d_hat_xy[i] = (self.d_hat_xy[i] + self.adapt_gain_xy * s[i] * dt).clamp(-m, m);
+            }
+        }
+        a_cmd.x -= self.d_hat_xy.x;
+        a_cmd.y -= self.d_hat_xy.y;
         let f_thrust = a_cmd - Vector3::new(0.0, 0.0, GRAVITY_MPS2);
         let setpoint = self
             .mapper
@@ -289,6 +313,7 @@ impl Blsc {
         }
         self.status.s_ned_mps = s.into();
         self.status.d_hat_z_mps2 = self.d_hat_z;
+        self.status.d_hat_xy_mps2 = self.d_hat_xy.into();
         self.status.hover_thrust_est_norm = self.hover_thrust_est_norm();
         self.status.k_ned_mps2 = k.into();
         BlscOutput {
@@ -423,6 +448,8 @@ mod tests {
         let mut ctl = Blsc::with_variant(&p, variant).unwrap();
         let wind = WindModel::new(&p.wind);
         let c_true = 0.038;
+        // Rotor drag 0.45 1/s where the controller assumes 0.3 +- 0.2.
+        let k_true = 0.45;
         let tau = 0.15;
         let pf = PlatformState {
             p_ne_m: Vector2::zeros(),
@@ -486,7 +513,8 @@ mod tests {
                 gust += -gust * dt / tau + (2.0 * dt / tau).sqrt() * n01.sample(&mut rng);
                 let w = wind.sample(&pos, &pf);
                 let v_air = w.v_w_ned_mps + w.u_w_ned * (w.sigma_mps * gust) - vel;
-                let acc = f_thrust + Vector3::new(0.0, 0.0, GRAVITY_MPS2) + drag(c_true, &v_air);
+                let acc =
+                    f_thrust + Vector3::new(0.0, 0.0, GRAVITY_MPS2) + drag(c_true, k_true, &v_air);
                 vel += acc * dt;
                 pos += vel * dt;
             }
