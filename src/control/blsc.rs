@@ -424,17 +424,17 @@ mod tests {
         assert!(a.f_hat_ned_mps2.x < -0.3, "{}", a.f_hat_ned_mps2);
         assert!(a.a_cmd_ned_mps2.x > 0.3);
         assert!(a.k_ned_mps2.x > b.k_ned_mps2.x + 0.5);
-        // F̄ matches the paper's formula evaluated by hand for the + sign.
+        // F̄ matches the formula evaluated by hand (the paper's quadratic drag plus the linear
+        // rotor drag k V), for both signs.
         let (mean, sigma) = turb.wind.profile(1.0);
         let v_air = -mean - 0.5;
         let c_up = p.vehicle.drag_coeff_hat_per_m + p.vehicle.drag_coeff_err_bound_per_m;
         let c_hat = p.vehicle.drag_coeff_hat_per_m;
-        let plus = (c_up * (v_air + 2.0 * sigma).abs() * (v_air + 2.0 * sigma)
-            - c_hat * v_air.abs() * v_air)
-            .abs();
-        let minus = (c_up * (v_air - 2.0 * sigma).abs() * (v_air - 2.0 * sigma)
-            - c_hat * v_air.abs() * v_air)
-            .abs();
+        let k_up = p.vehicle.rotor_drag_hat_per_s + p.vehicle.rotor_drag_err_bound_per_s;
+        let k_hat = p.vehicle.rotor_drag_hat_per_s;
+        let f = |c: f64, k: f64, v: f64| c * v.abs() * v + k * v;
+        let plus = (f(c_up, k_up, v_air + 2.0 * sigma) - f(c_hat, k_hat, v_air)).abs();
+        let minus = (f(c_up, k_up, v_air - 2.0 * sigma) - f(c_hat, k_hat, v_air)).abs();
         let want = (plus.max(minus) + p.control.eta_xy_mps2).min(p.control.k_max_mps2);
         assert!((a.k_ned_mps2.x - want).abs() < 1e-12);
     }
