@@ -96,6 +96,11 @@ class PymavlinkInterop(unittest.TestCase):
         self.assertEqual(hb.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 0)
         self.assertIn((2, "GLOBAL_POSITION_INT"), self.counts, "no ground-vehicle fix")
         self.assertEqual(self.last[(2, "HEARTBEAT")].type, mavutil.mavlink.MAV_TYPE_GROUND_ROVER)
+        # As PX4's onboard link: EXTENDED_SYS_STATE only once asked for (SET_MESSAGE_INTERVAL).
+        self.assertNotIn((1, "EXTENDED_SYS_STATE"), self.counts)
+        self.assertEqual(self.command(mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 245, 200_000),
+                         mavutil.mavlink.MAV_RESULT_ACCEPTED)
+        self.pump(0.6)
         self.assertEqual(self.last[(1, "EXTENDED_SYS_STATE")].landed_state,
                          MAV_LANDED_STATE_ON_GROUND)
 
@@ -150,7 +155,8 @@ class PymavlinkInterop(unittest.TestCase):
         rates = {k[1]: (self.counts[k] - c0[k]) / dt for k in self.counts if k[0] == 1}
         print("[pymavlink] rates seen (Hz): " + ", ".join(
             f"{k} {v:.1f}" for k, v in sorted(rates.items())))
-        self.assertGreaterEqual(rates["LOCAL_POSITION_NED"], 45)
+        # PX4's onboard-link defaults (not asked for here): position ~30 Hz, attitude ~50 Hz.
+        self.assertGreaterEqual(rates["LOCAL_POSITION_NED"], 25)
         self.assertGreaterEqual(rates["ATTITUDE_QUATERNION"], 45)
         self.assertGreater(rates["ATTITUDE_TARGET"], 5)
         self.assertGreater(rates["EXTENDED_SYS_STATE"], 3)
