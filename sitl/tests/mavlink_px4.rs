@@ -122,6 +122,22 @@ fn climbing(z: f64) -> VehicleTruth {
     moving(z, -1.0)
 }
 
+/// An emulator armed in OFFBOARD from the ground (1.2 s of setpoints first), then 0.5 s of
+/// climbing: in the air; returns it and the time.
+fn armed_in_air() -> (Px4Emulator, f64) {
+    let mut e = emu();
+    e.tick(0.0, &ground());
+    e.handle(0.0, &APP, &set_mode(6, 0));
+    let t = stream(&mut e, 0.0, 1.2, 50.0, &ground());
+    assert_eq!(
+        result(&mut e, t, &arm(false)),
+        MavResult::MAV_RESULT_ACCEPTED
+    );
+    let t = stream(&mut e, t, t + 0.5, 50.0, &climbing(-1.0));
+    assert_eq!(e.landed_state(), LandedState::InAir);
+    (e, t)
+}
+
 /// Streams attitude setpoints at `hz` from `t0` to `t1`, ticking at 100 Hz.
 fn stream(e: &mut Px4Emulator, t0: f64, t1: f64, hz: f64, truth: &VehicleTruth) -> f64 {
     stream_thrust(e, t0, t1, hz, truth, 0.3)
@@ -356,16 +372,7 @@ fn disarm_in_flight_refused_unless_forced_or_landed() {
 
     // Landed (low thrust and no vertical movement for the three detector stages, 3 x 0.3 s):
     // plain disarm accepted; refused before the detector has said so.
-    let mut e = emu();
-    e.tick(0.0, &ground());
-    e.handle(0.0, &APP, &set_mode(6, 0));
-    let t = stream(&mut e, 0.0, 1.2, 50.0, &ground());
-    assert_eq!(
-        result(&mut e, t, &arm(false)),
-        MavResult::MAV_RESULT_ACCEPTED
-    );
-    let t = stream(&mut e, t, t + 0.5, 50.0, &climbing(-1.0));
-    assert_eq!(e.landed_state(), LandedState::InAir);
+    let (mut e, t) = armed_in_air();
     let t1 = stream_thrust(&mut e, t, t + 0.6, 50.0, &ground(), 0.05);
     assert_eq!(
         e.landed_state(),
@@ -733,16 +740,7 @@ fn parameters_are_listed_read_and_set_with_px4_int_encoding() {
 #[test]
 fn land_detector_needs_low_horizontal_speed_and_takes_three_stages() {
     for (speed, lands) in [(5.0, false), (1.0, true)] {
-        let mut e = emu();
-        e.tick(0.0, &ground());
-        e.handle(0.0, &APP, &set_mode(6, 0));
-        let t = stream(&mut e, 0.0, 1.2, 50.0, &ground());
-        assert_eq!(
-            result(&mut e, t, &arm(false)),
-            MavResult::MAV_RESULT_ACCEPTED
-        );
-        let t = stream(&mut e, t, t + 0.5, 50.0, &climbing(-1.0));
-        assert_eq!(e.landed_state(), LandedState::InAir);
+        let (mut e, t) = armed_in_air();
         let deck = VehicleTruth {
             v_ned_mps: Vector3::new(speed, 0.0, 0.0),
             ..ground()

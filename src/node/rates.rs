@@ -42,7 +42,7 @@ pub struct StreamStatus {
     pub requests: u32,
     /// Shell time of the last request, s.
     last_request_s: Option<f64>,
-    /// Arrival times in the current window (a ring of counts per window start).
+    /// Start of the current counting window (shell s) and the messages counted in it.
     window_start_s: Option<f64>,
     window_count: u32,
     /// The "below its rate" warning is out (said again only after it recovered).

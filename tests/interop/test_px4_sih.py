@@ -97,14 +97,6 @@ def follow_stats(log, from_s=10.0, to_s=70.0):
     return fsm, hs, ds
 
 
-def holding_after(gcs, t_exit):
-    """PX4 5 s after the app exited: every HEARTBEAT from 4 s on in AUTO.LOITER, armed, and the
-    vehicle in the air."""
-    late = [b for b in gcs.beats if b[0] > t_exit + 4.0]
-    zs = [z for t, z in gcs.z if t > t_exit + 4.0]
-    return late, zs
-
-
 @unittest.skipUnless(PX4_DIR, "set DYNLAND_PX4_DIR to a PX4 tree with build/px4_sitl_default "
                      "to fly real PX4 SITL (SIH); skipped")
 class Px4Sih(unittest.TestCase):
@@ -123,6 +115,15 @@ class Px4Sih(unittest.TestCase):
         self.addCleanup(rover.wait)
         self.addCleanup(rover.kill)
         return gcs, time.monotonic()
+
+    def assert_holding_after(self, gcs, t_exit):
+        """PX4 5 s after the app exited: every HEARTBEAT from 4 s on in AUTO.LOITER, armed, and
+        the vehicle in the air."""
+        time.sleep(5.0)
+        late = [b for b in gcs.beats if b[0] > t_exit + 4.0]
+        self.assertTrue(late and all(b[1:] == (4, 3, True) for b in late), late)
+        zs = [z for t, z in gcs.z if t > t_exit + 4.0]
+        self.assertTrue(zs and max(zs) < -0.3, f"in the air: {zs[-3:]}")
 
     def app_args(self, log):
         return [str(APP), "fly", "--params", str(PARAMS), "--camera",
@@ -160,10 +161,7 @@ class Px4Sih(unittest.TestCase):
         self.assertTrue(loiter, "PX4 reached AUTO.LOITER")
         print(f"[px4] AUTO.LOITER {loiter[0] - gps_end:.1f} s after the last GPS fix")
         self.assertLess(loiter[0] - gps_end, 4.0)
-        time.sleep(5.0)
-        late, zs = holding_after(gcs, t_exit)
-        self.assertTrue(late and all(b[1:] == (4, 3, True) for b in late), late)
-        self.assertTrue(zs and max(zs) < -0.3, f"in the air: {zs[-3:]}")
+        self.assert_holding_after(gcs, t_exit)
 
     def test_sigint_hands_back_and_px4_holds(self):
         gcs, _ = self.start(["--duration-s", "90"])
@@ -183,10 +181,7 @@ class Px4Sih(unittest.TestCase):
         self.assertTrue(loiter, "PX4 reached AUTO.LOITER")
         print(f"[px4] AUTO.LOITER {loiter[0] - t_int:.1f} s after SIGINT")
         self.assertLess(loiter[0] - t_int, 4.0)
-        time.sleep(5.0)
-        late, zs = holding_after(gcs, t_exit)
-        self.assertTrue(late and all(b[1:] == (4, 3, True) for b in late), late)
-        self.assertTrue(zs and max(zs) < -0.3, f"in the air: {zs[-3:]}")
+        self.assert_holding_after(gcs, t_exit)
 
 
 if __name__ == "__main__":
