@@ -206,7 +206,8 @@ impl QuadModel {
             lo = d_rp.min();
             hi = d_rp.max();
         }
-        c = c.clamp(-lo, fmax - hi);
+        // max/min, not clamp: after the scaling above, -lo can exceed fmax - hi by round-off.
+        c = c.min(fmax - hi).max(-lo);
         let f = Vector4::repeat(c) + d_rp;
         // Largest fraction of the yaw part that fits.
         let mut k: f64 = 1.0;
