@@ -16,6 +16,7 @@
 
 use crate::estimation::PlatformState;
 use crate::params::{FsmParams, Params};
+use crate::planning::DeckBox;
 use nalgebra::Vector3;
 use serde::Serialize;
 use std::fmt;
@@ -68,10 +69,12 @@ pub enum TransitionReason {
         /// Age of the last detection, s.
         age_s: f64,
     },
-    /// Close to the touchdown point with a small relative speed.
+    /// Low over the deck's safe box with a small relative speed.
     Touchdown {
         /// Distance to the touchdown point, m.
         distance_m: f64,
+        /// Height of the centre of mass above the deck, m.
+        height_m: f64,
         /// Relative speed to the platform, m/s.
         rel_speed_mps: f64,
     },
@@ -121,10 +124,12 @@ impl fmt::Display for TransitionReason {
             Self::DetectionLost { age_s } => write!(f, "no detection for {age_s:.2} s"),
             Self::Touchdown {
                 distance_m,
+                height_m,
                 rel_speed_mps,
             } => write!(
                 f,
-                "at touchdown point: {distance_m:.3} m, relative speed {rel_speed_mps:.2} m/s"
+                "over the deck: {height_m:.3} m above it, {distance_m:.3} m from the touchdown \
+                 point, relative speed {rel_speed_mps:.2} m/s"
             ),
             Self::AutopilotLanded { distance_m } => write!(
                 f,
@@ -242,6 +247,7 @@ pub struct Fsm {
     landing_offset_behind_m: f64,
     landing_height_above_deck_m: f64,
     half_deck_m: f64,
+    deck_box: DeckBox,
     state: FlightState,
     entered_s: f64,
     hover_since_s: Option<f64>,
@@ -263,6 +269,7 @@ impl Fsm {
                     .platform
                     .deck_length_m
                     .min(params.platform.deck_width_m),
+            deck_box: DeckBox::new(params),
             state: FlightState::StandBy,
             entered_s: f64::NAN,
             hover_since_s: None,
@@ -455,15 +462,24 @@ impl Fsm {
                 }
                 let distance_m = (v.p_ned_m - target).norm();
                 let v_pf = pf.state.v_ne_mps();
-                let rel_speed_mps = (v.v_ned_mps - Vector3::new(v_pf.x, v_pf.y, 0.0)).norm();
-                // Never cut the motors while tilted: the frame would land on its side.
-                (distance_m <= self.p.end_distance_m
+                let v_rel = v.v_ned_mps - Vector3::new(v_pf.x, v_pf.y, 0.0);
+                let rel_speed_mps = v_rel.norm();
+                let height_m = -v.p_ned_m.z - self.deck_height_m;
+                // Where the feet will meet the deck: the drop carries the relative velocity.
+                let contact = v.p_ned_m + v_rel * self.p.end_lookahead_s;
+                // Low over the safe box (every foot on the deck, the rotors clear of the plate),
+                // slow, and level enough: never cut the motors while tilted (the frame would
+                // land on its side).
+                (height_m <= self.p.end_max_height_m
+                    && self.deck_box.contains(&pf.state, &v.p_ned_m)
+                    && self.deck_box.contains(&pf.state, &contact)
                     && rel_speed_mps <= self.p.end_rel_speed_mps
                     && v.tilt_rad <= self.p.end_max_tilt_rad)
                     .then_some((
                         FlightState::End,
                         TransitionReason::Touchdown {
                             distance_m,
+                            height_m,
                             rel_speed_mps,
                         },
                     ))

@@ -25,7 +25,9 @@ use crate::fsm::{
     FlightState, Fsm, FsmError, FsmInput, PlatformSnapshot, Transition, VehicleSnapshot,
 };
 use crate::params::{ControllerVariant, LandingStrategy, Params};
-use crate::planning::{KinematicState, PlanError, PlanInput, PlanMode, Planner, PlannerStatus};
+use crate::planning::{
+    DeckBox, KinematicState, PlanError, PlanInput, PlanMode, Planner, PlannerStatus,
+};
 use nalgebra::{UnitQuaternion, Vector3};
 
 /// Below this horizontal distance to P the yaw setpoint is the platform heading, m.
@@ -147,6 +149,8 @@ pub struct Lander {
     /// platform's data are stale when nothing arrives; gated-out data grow the estimate's
     /// uncertainty instead, which the divergence failsafe watches.
     last_received_s: Option<f64>,
+    /// The deck's safe box (the descent below the guard height waits for it).
+    deck_box: DeckBox,
 }
 
 impl Lander {
@@ -176,6 +180,7 @@ impl Lander {
             descending: false,
             deck: DeckHeight::new(&params.platform),
             last_received_s: None,
+            deck_box: DeckBox::new(params),
         })
     }
 
@@ -416,6 +421,12 @@ impl Lander {
                 }
                 let clearance_m = self.params.planner.plate_clearance_m;
                 let brake_mps2 = self.params.planner.a_max_mps2;
+                let guard = DeckGuard {
+                    deck_box: self.deck_box,
+                    deck_height_m: self.deck.height_m(),
+                    guard_height_m: self.params.planner.deck_guard_height_m,
+                    max_rel_speed_mps: self.params.planner.deck_guard_rel_speed_mps,
+                };
                 self.planner
                     .trajectory()
                     .and_then(|t| t.sample(now_s))
@@ -425,9 +436,11 @@ impl Lander {
                         a_ned_mps2: s.a_ned_mps2,
                     })
                     .map(|r| match (fsm_out.state, platform.as_ref()) {
-                        (FlightState::Landing, Some(pf)) => {
-                            plate_guard(r, &v.p_ned_m, &pf.state, clearance_m, brake_mps2)
-                        }
+                        (FlightState::Landing, Some(pf)) => guard.apply(
+                            plate_guard(r, &v.p_ned_m, &pf.state, clearance_m, brake_mps2),
+                            &v,
+                            &pf.state,
+                        ),
                         _ => r,
                     })
                     .or_else(|| Some(Self::hold(&v)))
@@ -640,6 +653,52 @@ pub fn plate_guard(
         p_ned_m: r.p_ned_m - h * excess_m,
         v_ned_mps: r.v_ned_mps - h * (u - u_cap).max(0.0),
         a_ned_mps2: r.a_ned_mps2 - h * a_fwd.max(0.0),
+    }
+}
+
+/// Landing: the descent to the deck waits for the deck's safe box. While the vehicle is outside
+/// [`DeckBox`] or moves faster than `max_rel_speed_mps` horizontally relative to the platform, the
+/// reference is kept at least `guard_height_m` (centre of mass) above the deck: with z_g =
+/// −(deck height + guard height), p_ref,z = min(p_ref,z, z_g), and where so clamped v_ref,z and
+/// a_ref,z are cut to at most zero (no downward motion). The minimum-time plan ends at the
+/// touchdown point just above the deck and knows nothing of the deck's edges; a vehicle lagging
+/// it in a gust, or pushed back off the touchdown point, would otherwise meet the deck with a
+/// foot beyond the rear edge or come in from the side below the deck's level.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DeckGuard {
+    /// The deck's safe box.
+    pub deck_box: DeckBox,
+    /// Deck height above the local origin (NED z of the deck = −this), m.
+    pub deck_height_m: f64,
+    /// Lowest reference height above the deck while guarded, m.
+    pub guard_height_m: f64,
+    /// Relative horizontal speed above which the vehicle is guarded, m/s.
+    pub max_rel_speed_mps: f64,
+}
+
+impl DeckGuard {
+    /// Whether the descent below the guard height is allowed for this vehicle state.
+    pub fn clear(&self, vehicle: &VehicleState, platform: &crate::estimation::PlatformState) -> bool {
+        let rel_mps = (vehicle.v_ned_mps.xy() - platform.v_ne_mps()).norm();
+        self.deck_box.contains(platform, &vehicle.p_ned_m) && rel_mps <= self.max_rel_speed_mps
+    }
+
+    /// The guarded reference.
+    pub fn apply(
+        &self,
+        r: Reference,
+        vehicle: &VehicleState,
+        platform: &crate::estimation::PlatformState,
+    ) -> Reference {
+        let floor_z = -(self.deck_height_m + self.guard_height_m);
+        if r.p_ned_m.z <= floor_z || self.clear(vehicle, platform) {
+            return r;
+        }
+        let mut g = r;
+        g.p_ned_m.z = floor_z;
+        g.v_ned_mps.z = g.v_ned_mps.z.min(0.0);
+        g.a_ned_mps2.z = g.a_ned_mps2.z.min(0.0);
+        g
     }
 }
 

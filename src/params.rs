@@ -257,6 +257,16 @@ pub struct PlannerParams {
     pub plate_clearance_m: f64,
     /// Landing: height of the touchdown point (centre of mass) above the deck, m.
     pub landing_height_above_deck_m: f64,
+    /// Landing: while the vehicle is outside the deck's safe box, or faster than
+    /// `deck_guard_rel_speed_mps` relative to the platform, the reference stays at least this high
+    /// (centre of mass) above the deck, m.
+    pub deck_guard_height_m: f64,
+    /// Landing: the safe box is the deck shrunk by this at its rear edge and its sides (the
+    /// gear's half footprint plus the relative-position error), m.
+    pub deck_guard_margin_m: f64,
+    /// Landing: horizontal speed relative to the platform above which the descent below
+    /// `deck_guard_height_m` waits, m/s.
+    pub deck_guard_rel_speed_mps: f64,
     /// Landing: final downward speed relative to the platform at the touchdown point, m/s.
     pub landing_descent_speed_mps: f64,
     /// Landing: the target is predicted this much beyond the plan's end, s. The plan starts at
@@ -331,8 +341,12 @@ pub struct FsmParams {
     pub standby_hold_s: f64,
     /// Landing: back to Search when the last detection is older than this, s (paper: 0.8).
     pub lost_detection_timeout_s: f64,
-    /// End: UAV to touchdown-point distance threshold, m.
-    pub end_distance_m: f64,
+    /// End: highest centre of mass above the deck at which the motors are cut, m (the vehicle
+    /// must also be over the deck's safe box, [`crate::planning::DeckBox`]).
+    pub end_max_height_m: f64,
+    /// End: the box test also holds for the position this far ahead at the relative velocity
+    /// (where the feet meet the deck after the drop), s.
+    pub end_lookahead_s: f64,
     /// End: UAV to platform relative speed threshold, m/s.
     pub end_rel_speed_mps: f64,
     /// End: largest tilt at which the motors may be cut (file key `end_max_tilt_deg`).
@@ -564,6 +578,8 @@ pub struct VisionParams {
     /// Covariance model: attitude uncertainty of the vehicle pose (file key `attitude_sigma_deg`).
     #[serde(rename = "attitude_sigma_deg", deserialize_with = "deg_to_rad")]
     pub attitude_sigma_rad: f64,
+    /// Covariance model: the autopilot's vehicle position noise per sample, 1 sigma per axis, m.
+    pub vehicle_pos_sigma_m: f64,
     /// Vehicle poses kept to interpolate the pose at a frame's exposure time.
     pub pose_history_len: usize,
     /// A frame whose exposure time is farther than this from the nearest kept vehicle pose
@@ -978,6 +994,25 @@ impl Params {
             p.landing_offset_behind_m,
             false,
         )?;
+        check_range(
+            "planner.deck_guard_height_m",
+            p.deck_guard_height_m,
+            p.landing_height_above_deck_m,
+            2.0,
+            false,
+        )?;
+        check_range(
+            "planner.deck_guard_margin_m",
+            p.deck_guard_margin_m,
+            0.0,
+            (pf.deck_length_m - p.landing_offset_behind_m).min(pf.deck_width_m / 2.0),
+            false,
+        )?;
+        nonneg(
+            "planner.deck_guard_rel_speed_mps",
+            p.deck_guard_rel_speed_mps,
+            20.0,
+        )?;
         nonneg(
             "planner.landing_descent_speed_mps",
             p.landing_descent_speed_mps,
@@ -1064,7 +1099,8 @@ impl Params {
             f.lost_detection_timeout_s,
             10.0,
         )?;
-        pos("fsm.end_distance_m", f.end_distance_m, 2.0)?;
+        pos("fsm.end_max_height_m", f.end_max_height_m, 1.0)?;
+        nonneg("fsm.end_lookahead_s", f.end_lookahead_s, 1.0)?;
         pos("fsm.end_rel_speed_mps", f.end_rel_speed_mps, 5.0)?;
         check_range(
             "fsm.end_max_tilt_deg",
@@ -1363,6 +1399,7 @@ impl Params {
             v.attitude_sigma_rad.to_degrees(),
             30.0,
         )?;
+        nonneg("vision.vehicle_pos_sigma_m", v.vehicle_pos_sigma_m, 5.0)?;
         if !(2..=100_000).contains(&v.pose_history_len) {
             return Err(invalid(
                 "vision.pose_history_len",
@@ -1853,7 +1890,7 @@ mod tests {
         let top2 = write(
             &dir,
             "top2.toml",
-            "base = \"mid2.toml\"\n[fsm]\nend_distance_m = 0.1\n",
+            "base = \"mid2.toml\"\n[fsm]\nend_max_height_m = 0.1\n",
         );
         let msg = Params::load(&top2).unwrap_err().to_string();
         assert!(
@@ -1867,7 +1904,7 @@ mod tests {
         let top3 = write(
             &dir,
             "top3.toml",
-            "base = \"typed.toml\"\n[fsm]\nend_distance_m = 0.1\n",
+            "base = \"typed.toml\"\n[fsm]\nend_max_height_m = 0.1\n",
         );
         let err = Params::load(&top3).unwrap_err();
         let msg = err.to_string();
@@ -1990,7 +2027,7 @@ mod tests {
         let top = write(
             &dir,
             "top.toml",
-            "base = \"short.toml\"\n[fsm]\nend_distance_m = 0.1\n",
+            "base = \"short.toml\"\n[fsm]\nend_max_height_m = 0.1\n",
         );
         let err = Params::load(&top).unwrap_err();
         let msg = err.to_string();
@@ -2123,7 +2160,7 @@ mod tests {
         let top = write(
             &dir,
             "top.toml",
-            "base = \"stray.toml\"\n[fsm]\nend_distance_m = 0.1\n",
+            "base = \"stray.toml\"\n[fsm]\nend_max_height_m = 0.1\n",
         );
         let msg = Params::load(&top).unwrap_err().to_string();
         assert!(

@@ -541,7 +541,14 @@ impl PlatformEkf {
                         if m.heading_rad.is_none() {
                             m2.var_heading_rad2 = self.p[(3, 3)];
                         }
+                        // The motion is kept: the speed and yaw rate predicted to the
+                        // measurement's time (their uncertainty back to the initial one). A
+                        // platform does not stop because its position jumped; a speed of 0
+                        // would make a moving deck look static to the landing.
+                        let (xp, _) = propagate(&self.params, &self.x, &self.p, m.t_s - self.t_s);
                         self.init_from(&m2, h);
+                        self.x[2] = xp[2];
+                        self.x[4] = xp[4];
                         self.history.push_back(Entry {
                             meas: m2,
                             x: self.x,

@@ -119,6 +119,10 @@ pub struct TickSummary {
     pub vision_fused: usize,
     /// The replan of this tick, when one was accepted.
     pub replan: Option<ReplanSummary>,
+    /// The vehicle position the tick flew on (telemetry propagated to the tick), NED, m.
+    pub vehicle_p_ned_m: Option<Vector3<f64>>,
+    /// The deck height the tick flew on (tag-measured, in the autopilot's frame), m.
+    pub deck_height_m: f64,
 }
 
 /// What the node asks of its shell (appended by every call; the shell drains it).
@@ -823,6 +827,8 @@ impl CompanionNode {
             platform: o.platform,
             vision_fused,
             replan,
+            vehicle_p_ned_m: vehicle.map(|v| v.p_ned_m),
+            deck_height_m: self.lander.deck().height_m(),
         });
         if o.platform.is_some() {
             self.status.last_platform = o.platform;
@@ -845,6 +851,7 @@ impl CompanionNode {
                     TransitionReason::Touchdown {
                         distance_m,
                         rel_speed_mps,
+                        ..
                     } => {
                         self.status.est_touchdown_error_m = Some(distance_m);
                         self.status.est_rel_speed_mps = Some(rel_speed_mps);

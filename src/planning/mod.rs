@@ -79,7 +79,7 @@ pub use solver::{
     MinTimeSeed, Objective, PlanFailure, SolveInfo, TrajectorySolver, BOUND_REL_TOL,
     TERMINAL_ABS_TOL,
 };
-pub use targets::{hover_target, landing_target, search_target};
+pub use targets::{hover_target, landing_target, search_target, DeckBox};
 pub use trajectory::{KinematicState, Trajectory, TrajectorySample};
 
 use crate::estimation::PlatformState;

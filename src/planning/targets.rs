@@ -102,3 +102,43 @@ pub fn landing_target(
         params.landing_descent_speed_mps,
     )
 }
+
+/// The deck's safe box for the vehicle's centre of mass, in the platform frame (x along the
+/// heading from P, y to the right): x ∈ [−(L − m), −c], |y| ≤ W/2 − m, with L, W the deck's
+/// length and width, m = `planner.deck_guard_margin_m` (the gear's half footprint plus the
+/// relative-position error) and c = `planner.plate_clearance_m`. Inside it, with the feet on the
+/// deck, every foot is on the deck and the rotors clear the plate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DeckBox {
+    /// Rear limit of x (negative), m.
+    pub rear_x_m: f64,
+    /// Front limit of x (negative), m.
+    pub front_x_m: f64,
+    /// Limit of |y|, m.
+    pub half_width_m: f64,
+}
+
+impl DeckBox {
+    /// The box of validated params.
+    pub fn new(params: &crate::params::Params) -> Self {
+        let (pl, pf) = (&params.planner, &params.platform);
+        Self {
+            rear_x_m: -(pf.deck_length_m - pl.deck_guard_margin_m),
+            front_x_m: -pl.plate_clearance_m,
+            half_width_m: 0.5 * pf.deck_width_m - pl.deck_guard_margin_m,
+        }
+    }
+
+    /// A horizontal NED position in the platform frame: (x along the heading from P, y right), m.
+    pub fn platform_xy_m(platform: &PlatformState, p_ned_m: &Vector3<f64>) -> Vector2<f64> {
+        let h = platform.heading_unit();
+        let d = p_ned_m.xy() - platform.p_ne_m;
+        Vector2::new(h.dot(&d), -h.y * d.x + h.x * d.y)
+    }
+
+    /// Whether a horizontal NED position is inside the box.
+    pub fn contains(&self, platform: &PlatformState, p_ned_m: &Vector3<f64>) -> bool {
+        let r = Self::platform_xy_m(platform, p_ned_m);
+        r.x >= self.rear_x_m && r.x <= self.front_x_m && r.y.abs() <= self.half_width_m
+    }
+}

@@ -74,7 +74,8 @@
 //! `vision.corner_sigma_px` and the unbiased residual RMS `sqrt(Σ r² / (2N − 6))`: it grows with
 //! the reprojection error, and with the distance d (lateral ∝ σ d / f, along the line of sight
 //! ∝ σ d² / (f s), s the tag size) through J. Position: NE block of `R_ned_cam Σ_t R_ned_camᵀ`
-//! plus `σ_att² d² I` (vehicle attitude uncertainty `vision.attitude_sigma_deg`); heading:
+//! plus `σ_att² d² I` (vehicle attitude uncertainty `vision.attitude_sigma_deg`) plus `σ_veh² I`
+//! (the autopilot's position noise `vision.vehicle_pos_sigma_m`); heading:
 //! `gᵀ Σ_r g + σ_att²` with g = ∂heading/∂rvec.
 //!
 //! # Linking Debian's libapriltag 3.3

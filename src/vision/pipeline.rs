@@ -724,6 +724,7 @@ impl VisionPipeline {
             &r_ned_cam,
             status.range_m,
             v.attitude_sigma_rad,
+            v.vehicle_pos_sigma_m,
         );
         let m = PlatformMeasurement {
             t_s: t_exposure_s,
@@ -793,20 +794,24 @@ fn heading_of(r_ned_platform: &Rotation3<f64>) -> f64 {
 /// The measurement covariance (see the module documentation of [`crate::vision`]):
 /// PnP part `R Σt Rᵀ` (NE block) and `gᵀ Σr g` for the heading (g = ∂heading/∂rvec by central
 /// differences), plus the vehicle attitude uncertainty: `σatt² d² I` on the position and
-/// `σatt²` on the heading; the down coordinate's variance is `(R Σt Rᵀ)_zz + σatt² d²`.
+/// `σatt²` on the heading, and the vehicle position noise `σveh² I` (the measurement is the
+/// autopilot's vehicle position plus the tag's offset, so the position's sample noise is in it);
+/// the down coordinate's variance is `(R Σt Rᵀ)_zz + σatt² d² + σveh²`.
 fn measurement_covariance(
     cov6: &nalgebra::Matrix6<f64>,
     pose: &CameraPose,
     r_ned_cam: &Rotation3<f64>,
     range_m: f64,
     attitude_sigma_rad: f64,
+    vehicle_pos_sigma_m: f64,
 ) -> (Matrix2<f64>, f64, f64) {
     let r = r_ned_cam.matrix();
     let cov_t: Matrix3<f64> = cov6.fixed_view::<3, 3>(3, 3).into_owned();
     let cov_ned = r * cov_t * r.transpose();
     let att2 = attitude_sigma_rad * attitude_sigma_rad;
+    let veh2 = vehicle_pos_sigma_m * vehicle_pos_sigma_m;
     let cov_p = cov_ned.fixed_view::<2, 2>(0, 0).into_owned()
-        + Matrix2::identity() * (att2 * range_m * range_m);
+        + Matrix2::identity() * (att2 * range_m * range_m + veh2);
     let h = |rv: Vector3<f64>| heading_of(&(r_ned_cam * Rotation3::new(rv)));
     let eps = 1e-6;
     let mut g = Vector3::zeros();
@@ -819,7 +824,7 @@ fn measurement_covariance(
     let var_h = (g.transpose() * cov_r * g)[(0, 0)] + att2;
     // Symmetrise against round-off.
     let cov_p = (cov_p + cov_p.transpose()) * 0.5;
-    let var_d = cov_ned[(2, 2)] + att2 * range_m * range_m;
+    let var_d = cov_ned[(2, 2)] + att2 * range_m * range_m + veh2;
     (cov_p, var_h, var_d)
 }
 
