@@ -678,6 +678,51 @@ mod tests {
     }
 
     #[test]
+    fn given_low_and_slow_but_outside_the_safe_box_then_no_end_until_inside() {
+        let p = params();
+        let (mut f, t) = fsm_in(FlightState::Landing);
+        let pf = platform(t);
+        let mut i = hovering(t, 1.0);
+        i.last_detection_s = Some(t);
+        let deck_z = -p.platform.deck_height_m;
+        let at = |x_plat: f64, y_plat: f64, v_x: f64| VehicleSnapshot {
+            t_s: t,
+            // Heading north from P (5, 0): platform x is north, y east.
+            p_ned_m: Vector3::new(5.0 + x_plat, y_plat, deck_z - 0.07),
+            v_ned_mps: Vector3::new(v_x, 0.0, 0.0),
+            tilt_rad: 0.05,
+        };
+        let rear = -(p.platform.deck_length_m - p.planner.deck_guard_margin_m);
+        // Given 7 cm above the deck and matching the platform's speed, when 2 cm behind the
+        // box's rear edge (the feet would overhang the deck's edge), then no End.
+        i.vehicle = Some(at(rear - 0.02, 0.0, 1.0));
+        assert!(f.update(t, &i).transition.is_none());
+        // Inside the box but drifting back at 0.4 m/s relative: the drop would carry it out.
+        i.vehicle = Some(at(rear + 0.03, 0.0, 0.6));
+        assert!(f.update(t, &i).transition.is_none());
+        // Beside the box.
+        let side = 0.5 * p.platform.deck_width_m - p.planner.deck_guard_margin_m;
+        i.vehicle = Some(at(-p.planner.landing_offset_behind_m, side + 0.02, 1.0));
+        assert!(f.update(t, &i).transition.is_none());
+        // Too high over the box.
+        let mut high = at(-p.planner.landing_offset_behind_m, 0.0, 1.0);
+        high.p_ned_m.z = deck_z - p.fsm.end_max_height_m - 0.01;
+        i.vehicle = Some(high);
+        assert!(f.update(t, &i).transition.is_none());
+        // Then inside, low and slow: End, with the height in the reason.
+        i.vehicle = Some(at(rear + 0.03, 0.0, 1.0));
+        let tr = f.update(t, &i).transition.unwrap();
+        assert_eq!(tr.to, FlightState::End);
+        match tr.reason {
+            TransitionReason::Touchdown { height_m, .. } => {
+                assert!((height_m - 0.07).abs() < 1e-9, "{height_m}")
+            }
+            r => panic!("{r:?}"),
+        }
+        let _ = pf;
+    }
+
+    #[test]
     fn given_autopilot_landed_on_deck_then_landing_to_end() {
         let (mut f, t) = fsm_in(FlightState::Landing);
         let pf = platform(t);

@@ -425,6 +425,7 @@ impl Lander {
                     deck_box: self.deck_box,
                     deck_height_m: self.deck.height_m(),
                     guard_height_m: self.params.planner.deck_guard_height_m,
+                    slope: self.params.planner.deck_guard_slope,
                     max_rel_speed_mps: self.params.planner.deck_guard_rel_speed_mps,
                 };
                 self.planner
@@ -658,8 +659,9 @@ pub fn plate_guard(
 
 /// Landing: the descent to the deck waits for the deck's safe box. While the vehicle is outside
 /// [`DeckBox`] or moves faster than `max_rel_speed_mps` horizontally relative to the platform, the
-/// reference is kept at least `guard_height_m` (centre of mass) above the deck: with z_g =
-/// −(deck height + guard height), p_ref,z = min(p_ref,z, z_g), and where so clamped v_ref,z and
+/// reference is kept at least h_g = `guard_height_m` + `slope` · d (centre of mass) above the
+/// deck, d the vehicle's horizontal distance from the box (a glide slope down to the box's edge):
+/// with z_g = −(deck height + h_g), p_ref,z = min(p_ref,z, z_g), and where so clamped v_ref,z and
 /// a_ref,z are cut to at most zero (no downward motion). The minimum-time plan ends at the
 /// touchdown point just above the deck and knows nothing of the deck's edges; a vehicle lagging
 /// it in a gust, or pushed back off the touchdown point, would otherwise meet the deck with a
@@ -670,8 +672,10 @@ pub struct DeckGuard {
     pub deck_box: DeckBox,
     /// Deck height above the local origin (NED z of the deck = −this), m.
     pub deck_height_m: f64,
-    /// Lowest reference height above the deck while guarded, m.
+    /// Lowest reference height above the deck while guarded, at the box's edge, m.
     pub guard_height_m: f64,
+    /// Height added per metre of horizontal distance from the box, m/m.
+    pub slope: f64,
     /// Relative horizontal speed above which the vehicle is guarded, m/s.
     pub max_rel_speed_mps: f64,
 }
@@ -690,7 +694,8 @@ impl DeckGuard {
         vehicle: &VehicleState,
         platform: &crate::estimation::PlatformState,
     ) -> Reference {
-        let floor_z = -(self.deck_height_m + self.guard_height_m);
+        let d_m = self.deck_box.distance_m(platform, &vehicle.p_ned_m);
+        let floor_z = -(self.deck_height_m + self.guard_height_m + self.slope * d_m);
         if r.p_ned_m.z <= floor_z || self.clear(vehicle, platform) {
             return r;
         }
@@ -942,6 +947,90 @@ mod tests {
         }
     }
 
+    fn guard_fixture() -> (DeckGuard, crate::estimation::PlatformState, Reference) {
+        let params = Params::defaults().unwrap();
+        let guard = DeckGuard {
+            deck_box: DeckBox::new(&params),
+            deck_height_m: 0.4,
+            guard_height_m: 0.12,
+            slope: 0.5,
+            max_rel_speed_mps: 1.0,
+        };
+        let pf = crate::estimation::PlatformState {
+            p_ne_m: nalgebra::Vector2::new(0.0, 0.0),
+            speed_mps: 1.0,
+            heading_rad: 0.0,
+            yaw_rate_radps: 0.0,
+        };
+        // A reference at the touchdown point, just above the deck, still descending.
+        let r = Reference {
+            p_ned_m: Vector3::new(-0.38, 0.0, -0.46),
+            v_ned_mps: Vector3::new(1.0, 0.0, 0.15),
+            a_ned_mps2: Vector3::new(0.0, 0.0, 0.5),
+        };
+        (guard, pf, r)
+    }
+
+    fn vehicle_at(p: Vector3<f64>, v: Vector3<f64>) -> VehicleState {
+        VehicleState {
+            t_s: 0.0,
+            p_ned_m: p,
+            v_ned_mps: v,
+            q_ned_frd: UnitQuaternion::identity(),
+        }
+    }
+
+    #[test]
+    fn given_vehicle_behind_the_deck_when_guarded_then_reference_held_on_the_glide_slope() {
+        let (guard, pf, r) = guard_fixture();
+        // Given the vehicle 0.3 m behind the box's rear edge (x = -0.48), level with the deck.
+        let v = vehicle_at(Vector3::new(-0.78, 0.0, -0.45), Vector3::new(1.0, 0.0, 0.0));
+        let g = guard.apply(r, &v, &pf);
+        // Then the reference is 0.12 + 0.5 * 0.3 = 0.27 m above the deck, not descending; the
+        // horizontal part is untouched.
+        assert!((g.p_ned_m.z + 0.4 + 0.27).abs() < 1e-9, "{}", g.p_ned_m.z);
+        assert_eq!(g.v_ned_mps.z, 0.0);
+        assert_eq!(g.a_ned_mps2.z, 0.0);
+        assert_eq!(g.p_ned_m.xy(), r.p_ned_m.xy());
+        assert_eq!(g.v_ned_mps.xy(), r.v_ned_mps.xy());
+        // A reference already above the floor is left alone.
+        let mut high = r;
+        high.p_ned_m.z = -1.0;
+        assert_eq!(guard.apply(high, &v, &pf), high);
+    }
+
+    #[test]
+    fn given_vehicle_over_the_box_when_guarded_then_reference_unchanged_unless_too_fast() {
+        let (guard, pf, r) = guard_fixture();
+        let slow = vehicle_at(Vector3::new(-0.40, 0.05, -0.5), Vector3::new(1.2, 0.0, 0.1));
+        assert_eq!(guard.apply(r, &slow, &pf), r);
+        // Over the box but 1.5 m/s faster than the platform: held at the box's edge height.
+        let fast = vehicle_at(Vector3::new(-0.40, 0.05, -0.5), Vector3::new(2.5, 0.0, 0.1));
+        let g = guard.apply(r, &fast, &pf);
+        assert!((g.p_ned_m.z + 0.4 + 0.12).abs() < 1e-9, "{}", g.p_ned_m.z);
+        // Beside the box (|y| > 0.18): guarded, by the lateral distance.
+        let beside = vehicle_at(Vector3::new(-0.40, 0.38, -0.5), Vector3::new(1.0, 0.0, 0.0));
+        let g = guard.apply(r, &beside, &pf);
+        assert!((g.p_ned_m.z + 0.4 + 0.12 + 0.5 * 0.2).abs() < 1e-9, "{}", g.p_ned_m.z);
+    }
+
+    /// At End the vehicle is over the deck's safe box, at most `fsm.end_max_height_m` above the
+    /// deck.
+    fn assert_over_deck_box(params: &Params, m: &Mission) {
+        let deck_box = DeckBox::new(params);
+        assert!(
+            deck_box.contains(&m.platform, &m.p),
+            "{} outside {deck_box:?} of {:?}",
+            m.p,
+            m.platform
+        );
+        let height_m = -m.p.z - params.platform.deck_height_m;
+        assert!(
+            height_m <= params.fsm.end_max_height_m + 1e-9,
+            "{height_m} m above the deck"
+        );
+    }
+
     /// Closed loop on a point mass with perfect GPS-like and vision-like measurements of a
     /// static platform: Stand By → Search → Landing → End, with every stage's reason.
     #[test]
@@ -959,12 +1048,7 @@ mod tests {
             "t = {}",
             m.t
         );
-        let target = m.lander.fsm().touchdown_point_ned_m(&m.platform);
-        assert!(
-            (m.p - target).norm() < params.fsm.end_distance_m + 0.02,
-            "{} vs {target}",
-            m.p
-        );
+        assert_over_deck_box(&params, &m);
         assert!(m.lander.first_detection_s().is_some());
     }
 
@@ -993,12 +1077,7 @@ mod tests {
             m.modes
         );
         assert!(!m.modes.contains(&PlanMode::Landing), "modes {:?}", m.modes);
-        let target = m.lander.fsm().touchdown_point_ned_m(&m.platform);
-        assert!(
-            (m.p - target).norm() < params.fsm.end_distance_m + 0.02,
-            "{} vs {target}",
-            m.p
-        );
+        assert_over_deck_box(&params, &m);
         assert!(m.lander.first_detection_s().is_some());
     }
 

@@ -261,6 +261,9 @@ pub struct PlannerParams {
     /// `deck_guard_rel_speed_mps` relative to the platform, the reference stays at least this high
     /// (centre of mass) above the deck, m.
     pub deck_guard_height_m: f64,
+    /// Landing: the guard height grows by this per metre of the vehicle's horizontal distance
+    /// from the safe box (a glide slope), m/m.
+    pub deck_guard_slope: f64,
     /// Landing: the safe box is the deck shrunk by this at its rear edge and its sides (the
     /// gear's half footprint plus the relative-position error), m.
     pub deck_guard_margin_m: f64,
@@ -1001,6 +1004,7 @@ impl Params {
             2.0,
             false,
         )?;
+        nonneg("planner.deck_guard_slope", p.deck_guard_slope, 10.0)?;
         check_range(
             "planner.deck_guard_margin_m",
             p.deck_guard_margin_m,

@@ -390,8 +390,14 @@ pub struct TelemetryConfig {
     pub pos_bias_xy_sigma_m: f64,
     /// Correlation time of the horizontal bias, s.
     pub pos_bias_xy_tau_s: f64,
-    /// Vertical (baro) offset at boot, uniform in +- this, m.
+    /// Vertical (baro) offset at boot: its magnitude uniform in [`baro_offset_min_m`, this],
+    /// its sign random, m.
+    ///
+    /// [`baro_offset_min_m`]: Self::baro_offset_min_m
     pub baro_offset_max_m: f64,
+    /// Smallest magnitude of the vertical offset at boot, m (default 0: uniform in +- max).
+    #[serde(default)]
+    pub baro_offset_min_m: f64,
     /// Vertical random-walk drift, m per square root of a second.
     pub baro_drift_m_per_sqrt_s: f64,
     /// Attitude noise (Gauss-Markov), 1 sigma per body axis, degrees in the file and here.
@@ -672,6 +678,12 @@ impl Scenario {
                 t.baro_offset_max_m,
                 C(0.0),
                 C(10.0),
+            )?;
+            check(
+                "telemetry.baro_offset_min_m",
+                t.baro_offset_min_m,
+                C(0.0),
+                C(t.baro_offset_max_m),
             )?;
             check(
                 "telemetry.baro_drift_m_per_sqrt_s",

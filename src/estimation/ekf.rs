@@ -854,6 +854,44 @@ mod tests {
     }
 
     #[test]
+    fn given_a_moving_platform_when_its_position_jumps_and_reinitialises_then_the_speed_is_kept() {
+        let p = params();
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let mut ekf = PlatformEkf::new(&p).unwrap();
+        let mut truth = PlatformState {
+            p_ne_m: Vector2::zeros(),
+            speed_mps: 1.0,
+            heading_rad: 0.3,
+            yaw_rate_radps: 0.0,
+        };
+        let mut t = 0.0;
+        // Given 20 s of 2 Hz fixes of a platform at 1 m/s: the speed is learned.
+        for _ in 0..40 {
+            ekf.update(t, &gps(t, &truth, &mut rng, &p));
+            t += 0.5;
+            truth = truth.predict(0.5);
+        }
+        let learned = ekf.posterior().unwrap().state.speed_mps;
+        assert!((learned - 1.0).abs() < 0.2, "{learned}");
+        // When its fixes jump 20 m sideways until the filter re-initialises,
+        let mut outcomes = vec![];
+        for _ in 0..p.gate_reinit_count {
+            let mut jumped = truth;
+            jumped.p_ne_m += Vector2::new(0.0, 20.0);
+            outcomes.push(ekf.update(t, &gps(t, &jumped, &mut rng, &p)));
+            t += 0.5;
+            truth = truth.predict(0.5);
+        }
+        assert!(
+            matches!(outcomes.last(), Some(UpdateOutcome::Reinitialized { .. })),
+            "{outcomes:?}"
+        );
+        // Then the speed is the one predicted, not 0 (a moving deck does not look static).
+        let after = ekf.posterior().unwrap().state.speed_mps;
+        assert!((after - learned).abs() < 0.3, "{after} vs {learned}");
+    }
+
+    #[test]
     fn given_late_vision_measurement_when_inserted_then_equals_in_order_processing() {
         let p = params();
         let mut rng = ChaCha8Rng::seed_from_u64(3);

@@ -136,6 +136,14 @@ impl DeckBox {
         Vector2::new(h.dot(&d), -h.y * d.x + h.x * d.y)
     }
 
+    /// Horizontal distance of a NED position from the box (0 inside), m.
+    pub fn distance_m(&self, platform: &PlatformState, p_ned_m: &Vector3<f64>) -> f64 {
+        let r = Self::platform_xy_m(platform, p_ned_m);
+        let dx = (self.rear_x_m - r.x).max(r.x - self.front_x_m).max(0.0);
+        let dy = (r.y.abs() - self.half_width_m).max(0.0);
+        dx.hypot(dy)
+    }
+
     /// Whether a horizontal NED position is inside the box.
     pub fn contains(&self, platform: &PlatformState, p_ned_m: &Vector3<f64>) -> bool {
         let r = Self::platform_xy_m(platform, p_ned_m);

@@ -248,3 +248,52 @@ fn seed_ranges_parse() {
     assert!(parse_seed_range("7..3").is_err());
     assert!(parse_seed_range("7").is_err());
 }
+
+/// Given the autopilot's vertical estimate off by 0.5 m (the baro offset at boot, either sign),
+/// when the moving scenario flies, then the app learns the deck's height in the autopilot's frame
+/// from the tag poses (its estimate is 0.5 m from the true deck height, the offset's size), and
+/// the height above the deck it flies on in Landing near the deck matches the truth to within
+/// 6 cm in 95 % of the ticks: the offset does not move the touchdown.
+#[test]
+fn a_half_metre_baro_offset_does_not_move_the_touchdown() {
+    at_root();
+    let mut opts = short_options(25.0);
+    opts.scenario.telemetry.baro_offset_min_m = 0.5;
+    opts.scenario.telemetry.baro_offset_max_m = 0.5;
+    opts.trace = true;
+    let mut pipe = VisionPipeline::new(&opts.params).expect("pipeline");
+    let (mut signs, mut ends) = ([0usize; 2], 0);
+    for seed in 0..6 {
+        let r = run_one(&opts, seed, &mut pipe).expect("run");
+        let near: Vec<_> = r
+            .trace
+            .iter()
+            .filter(|t| t.state == 2 && t.app_p_ned_m[2].is_finite())
+            .filter(|t| -t.p_ned_m[2] - t.true_deck_height_m < 0.3)
+            .collect();
+        assert!(!near.is_empty(), "seed {seed}: no Landing near the deck");
+        let last = near[near.len() - 1];
+        let offset = last.app_deck_height_m - last.true_deck_height_m;
+        assert!(
+            (offset.abs() - 0.5).abs() < 0.1,
+            "seed {seed}: the app's deck is {offset:+.3} m from the true one"
+        );
+        signs[usize::from(offset > 0.0)] += 1;
+        let bad = near
+            .iter()
+            .filter(|t| {
+                let app_h = -t.app_p_ned_m[2] - t.app_deck_height_m;
+                let true_h = -t.p_ned_m[2] - t.true_deck_height_m;
+                (app_h - true_h).abs() > 0.06
+            })
+            .count();
+        assert!(
+            bad * 20 <= near.len(),
+            "seed {seed}: {bad} of {} ticks off by more than 6 cm",
+            near.len()
+        );
+        ends += usize::from(r.end_true_offset_plat_m.is_some());
+    }
+    assert!(signs[0] > 0 && signs[1] > 0, "both signs flown: {signs:?}");
+    assert!(ends > 0, "no run reached End");
+}

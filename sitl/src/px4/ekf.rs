@@ -11,7 +11,8 @@
 //!   plus white noise `pos_noise_m` per sample and axis;
 //! - horizontal bias: Gauss-Markov per axis (sigma `pos_bias_xy_sigma_m`, `pos_bias_xy_tau_s`),
 //!   started from its stationary distribution;
-//! - vertical (baro) offset: uniform in +-`baro_offset_max_m` at boot, plus a random walk of
+//! - vertical (baro) offset: at boot, its magnitude uniform in [`baro_offset_min_m`,
+//!   `baro_offset_max_m`] and its sign random, plus a random walk of
 //!   `baro_drift_m_per_sqrt_s` (metres per square root of a second);
 //! - attitude: a constant bias (roll and pitch uniform in +-`att_bias_max_deg`, yaw in
 //!   +-`yaw_bias_max_deg`) plus Gauss-Markov noise (sigma `att_noise_deg`, `att_noise_tau_s`) per
@@ -55,7 +56,10 @@ impl EkfErrors {
         let e_v = Vector3::new(n(), n(), n()) * cfg.vel_noise_mps;
         let att_noise = Vector3::new(n(), n(), n()) * cfg.att_noise_deg.to_radians();
         let mut u = |max: f64| -> f64 { rng.random_range(-1.0..=1.0) * max };
-        let baro_m = u(cfg.baro_offset_max_m);
+        // One draw r in [-1, 1]: offset = sign(r) (min + |r| (max - min)) (= r max for min 0).
+        let r = u(1.0);
+        let (lo, hi) = (cfg.baro_offset_min_m, cfg.baro_offset_max_m);
+        let baro_m = r.signum() * (lo + r.abs() * (hi - lo));
         let att_bias = Vector3::new(
             u(cfg.att_bias_max_deg.to_radians()),
             u(cfg.att_bias_max_deg.to_radians()),
