@@ -421,13 +421,7 @@ impl Lander {
                 }
                 let clearance_m = self.params.planner.plate_clearance_m;
                 let brake_mps2 = self.params.planner.a_max_mps2;
-                let guard = DeckGuard {
-                    deck_box: self.deck_box,
-                    deck_height_m: self.deck.height_m(),
-                    guard_height_m: self.params.planner.deck_guard_height_m,
-                    slope: self.params.planner.deck_guard_slope,
-                    max_rel_speed_mps: self.params.planner.deck_guard_rel_speed_mps,
-                };
+                let guard = self.deck_guard();
                 self.planner
                     .trajectory()
                     .and_then(|t| t.sample(now_s))
@@ -452,7 +446,11 @@ impl Lander {
         };
         let yaw = self.yaw_setpoint(&v.p_ned_m, platform.as_ref());
         let max_tilt_rad = match (fsm_out.state, platform.as_ref()) {
-            (FlightState::Landing, Some(pf)) => self.touchdown_tilt_limit(&v, pf),
+            // Only where the feet may meet the deck: a guarded vehicle is held above it and
+            // needs its full tilt against the wind.
+            (FlightState::Landing, Some(pf)) if self.deck_guard().clear(&v, &pf.state) => {
+                self.touchdown_tilt_limit(&v, pf)
+            }
             _ => None,
         };
         // The vertical estimate adapts both ways in free flight, clear of the start point; below
@@ -508,6 +506,19 @@ impl Lander {
             self.hover_since_s = None;
         }
         PlanMode::Hover
+    }
+
+    /// The deck guard of the current deck height.
+    fn deck_guard(&self) -> DeckGuard {
+        let pl = &self.params.planner;
+        DeckGuard {
+            deck_box: self.deck_box,
+            deck_height_m: self.deck.height_m(),
+            guard_height_m: pl.deck_guard_height_m,
+            slope: pl.deck_guard_slope,
+            max_height_m: pl.search_height_above_deck_m.max(pl.deck_guard_height_m),
+            max_rel_speed_mps: pl.deck_guard_rel_speed_mps,
+        }
     }
 
     /// The touchdown tilt limit when the vehicle is in the touchdown zone: centre of mass less
@@ -659,8 +670,9 @@ pub fn plate_guard(
 
 /// Landing: the descent to the deck waits for the deck's safe box. While the vehicle is outside
 /// [`DeckBox`] or moves faster than `max_rel_speed_mps` horizontally relative to the platform, the
-/// reference is kept at least h_g = `guard_height_m` + `slope` · d (centre of mass) above the
-/// deck, d the vehicle's horizontal distance from the box (a glide slope down to the box's edge):
+/// reference is kept at least h_g = min(`guard_height_m` + `slope` · d, `max_height_m`) (centre
+/// of mass) above the deck, d the vehicle's horizontal distance from the box (a glide slope down
+/// to the box's edge, capped at the Search height):
 /// with z_g = −(deck height + h_g), p_ref,z = min(p_ref,z, z_g), and where so clamped v_ref,z and
 /// a_ref,z are cut to at most zero (no downward motion). The minimum-time plan ends at the
 /// touchdown point just above the deck and knows nothing of the deck's edges; a vehicle lagging
@@ -676,6 +688,9 @@ pub struct DeckGuard {
     pub guard_height_m: f64,
     /// Height added per metre of horizontal distance from the box, m/m.
     pub slope: f64,
+    /// Cap of the guard height, m (the Search height: the guard never lifts the vehicle above
+    /// its approach).
+    pub max_height_m: f64,
     /// Relative horizontal speed above which the vehicle is guarded, m/s.
     pub max_rel_speed_mps: f64,
 }
@@ -695,7 +710,8 @@ impl DeckGuard {
         platform: &crate::estimation::PlatformState,
     ) -> Reference {
         let d_m = self.deck_box.distance_m(platform, &vehicle.p_ned_m);
-        let floor_z = -(self.deck_height_m + self.guard_height_m + self.slope * d_m);
+        let h_g = (self.guard_height_m + self.slope * d_m).min(self.max_height_m);
+        let floor_z = -(self.deck_height_m + h_g);
         if r.p_ned_m.z <= floor_z || self.clear(vehicle, platform) {
             return r;
         }
@@ -954,6 +970,7 @@ mod tests {
             deck_height_m: 0.4,
             guard_height_m: 0.12,
             slope: 0.5,
+            max_height_m: 0.35,
             max_rel_speed_mps: 1.0,
         };
         let pf = crate::estimation::PlatformState {
