@@ -697,7 +697,11 @@ pub struct DeckGuard {
 
 impl DeckGuard {
     /// Whether the descent below the guard height is allowed for this vehicle state.
-    pub fn clear(&self, vehicle: &VehicleState, platform: &crate::estimation::PlatformState) -> bool {
+    pub fn clear(
+        &self,
+        vehicle: &VehicleState,
+        platform: &crate::estimation::PlatformState,
+    ) -> bool {
         let rel_mps = (vehicle.v_ned_mps.xy() - platform.v_ne_mps()).norm();
         self.deck_box.contains(platform, &vehicle.p_ned_m) && rel_mps <= self.max_rel_speed_mps
     }
@@ -1028,7 +1032,11 @@ mod tests {
         // Beside the box (|y| > 0.18): guarded, by the lateral distance.
         let beside = vehicle_at(Vector3::new(-0.40, 0.38, -0.5), Vector3::new(1.0, 0.0, 0.0));
         let g = guard.apply(r, &beside, &pf);
-        assert!((g.p_ned_m.z + 0.4 + 0.12 + 0.5 * 0.2).abs() < 1e-9, "{}", g.p_ned_m.z);
+        assert!(
+            (g.p_ned_m.z + 0.4 + 0.12 + 0.5 * 0.2).abs() < 1e-9,
+            "{}",
+            g.p_ned_m.z
+        );
     }
 
     /// At End the vehicle is over the deck's safe box, at most `fsm.end_max_height_m` above the

@@ -251,15 +251,21 @@ fn seed_ranges_parse() {
 
 /// Given the autopilot's vertical estimate off by 0.5 m (the baro offset at boot, either sign),
 /// when the moving scenario flies, then the app learns the deck's height in the autopilot's frame
-/// from the tag poses (its estimate is 0.5 m from the true deck height, the offset's size), and
+/// from the tag poses (its error is the autopilot's vertical error at that time, within 5 cm:
+/// the offset plus the drift since boot), and
 /// the height above the deck it flies on in Landing near the deck matches the truth to within
 /// 6 cm in 95 % of the ticks: the offset does not move the touchdown.
 #[test]
 fn a_half_metre_baro_offset_does_not_move_the_touchdown() {
     at_root();
     let mut opts = short_options(25.0);
-    opts.scenario.telemetry.baro_offset_min_m = 0.5;
-    opts.scenario.telemetry.baro_offset_max_m = 0.5;
+    let telemetry = opts
+        .scenario
+        .telemetry
+        .as_mut()
+        .expect("the moving scenario has EKF-like telemetry");
+    telemetry.baro_offset_min_m = 0.5;
+    telemetry.baro_offset_max_m = 0.5;
     opts.trace = true;
     let mut pipe = VisionPipeline::new(&opts.params).expect("pipeline");
     let (mut signs, mut ends) = ([0usize; 2], 0);
@@ -273,10 +279,18 @@ fn a_half_metre_baro_offset_does_not_move_the_touchdown() {
             .collect();
         assert!(!near.is_empty(), "seed {seed}: no Landing near the deck");
         let last = near[near.len() - 1];
+        // The autopilot's vertical error then (the boot offset plus its drift since, NED z:
+        // positive = reports the vehicle lower), and the app's deck height error.
+        let frame_m = last.app_p_ned_m[2] - last.p_ned_m[2];
         let offset = last.app_deck_height_m - last.true_deck_height_m;
         assert!(
-            (offset.abs() - 0.5).abs() < 0.1,
-            "seed {seed}: the app's deck is {offset:+.3} m from the true one"
+            frame_m.abs() > 0.3,
+            "seed {seed}: the autopilot's vertical error is only {frame_m:+.3} m"
+        );
+        assert!(
+            (offset + frame_m).abs() < 0.05,
+            "seed {seed}: the app's deck is {offset:+.3} m from the true one, the autopilot's \
+             frame {frame_m:+.3} m"
         );
         signs[usize::from(offset > 0.0)] += 1;
         let bad = near
