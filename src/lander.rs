@@ -1079,10 +1079,6 @@ mod tests {
     }
 
     #[test]
-    #[ignore = "open (issue 14, session 8): since End needs the vehicle at most \
-                fsm.end_max_height_m over the deck's safe box, the hover-then-descend baseline \
-                on this drag-free point mass settles 6 cm ahead of the touchdown point at 0.118 m \
-                (the reference held there), never reaching End; under investigation"]
     fn given_hover_then_descend_strategy_then_it_holds_station_then_descends_to_end() {
         let mut params = Params::defaults().unwrap();
         params.planner.strategy = LandingStrategy::HoverThenDescend;

@@ -431,9 +431,20 @@ impl Planner {
                 PlanMode::Descend => p.descent_approach_speed_mps,
             };
             let cruise = ((xf_rel.p_ned_m - x0_rel.p_ned_m).norm() / (speed * dt)).ceil() as usize;
-            ((p.min_jerk_time_factor * n_mt as f64).ceil() as usize)
+            let n = ((p.min_jerk_time_factor * n_mt as f64).ceil() as usize)
                 .max(p.horizon_steps)
-                .max(cruise)
+                .max(cruise);
+            // A station or a descent replanned from its own plan keeps that plan's end time:
+            // restarting the full horizon at every replan (30 Hz with the camera) never arrives,
+            // each new plan's first ticks barely moving from the last one's.
+            let keep_end = matches!(mode, PlanMode::Hover | PlanMode::Descend)
+                && self.status.mode == Some(mode);
+            let remaining = self
+                .current
+                .as_ref()
+                .filter(|_| keep_end)
+                .map(|t| ((t.t0_s() + t.duration_s() - now_s) / dt).floor().max(0.0) as usize);
+            remaining.map_or(n, |r| n.min(r.max(n_mt)))
         } else {
             n_mt
         }
