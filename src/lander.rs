@@ -391,6 +391,12 @@ impl Lander {
         let Some(v) = self.vehicle else {
             return out;
         };
+        // Landing: the deck guard, and whether the descent to the deck is clear (once a tick).
+        let guard = self.deck_guard();
+        let deck_clear = match (fsm_out.state, platform.as_ref()) {
+            (FlightState::Landing, Some(pf)) => Some(guard.clear(&v, &pf.state)),
+            _ => None,
+        };
         let reference = match fsm_out.state {
             FlightState::End => {
                 out.command = LanderCommand::MotorsOff;
@@ -421,7 +427,6 @@ impl Lander {
                 }
                 let clearance_m = self.params.planner.plate_clearance_m;
                 let brake_mps2 = self.params.planner.a_max_mps2;
-                let guard = self.deck_guard();
                 self.planner
                     .trajectory()
                     .and_then(|t| t.sample(now_s))
@@ -431,11 +436,14 @@ impl Lander {
                         a_ned_mps2: s.a_ned_mps2,
                     })
                     .map(|r| match (fsm_out.state, platform.as_ref()) {
-                        (FlightState::Landing, Some(pf)) => guard.apply(
-                            plate_guard(r, &v.p_ned_m, &pf.state, clearance_m, brake_mps2),
-                            &v,
-                            &pf.state,
-                        ),
+                        (FlightState::Landing, Some(pf)) => {
+                            let r = plate_guard(r, &v.p_ned_m, &pf.state, clearance_m, brake_mps2);
+                            if deck_clear == Some(true) {
+                                r
+                            } else {
+                                guard.hold(r, &v, &pf.state)
+                            }
+                        }
                         _ => r,
                     })
                     .or_else(|| Some(Self::hold(&v)))
@@ -448,7 +456,7 @@ impl Lander {
         let max_tilt_rad = match (fsm_out.state, platform.as_ref()) {
             // Only where the feet may meet the deck: a guarded vehicle is held above it and
             // needs its full tilt against the wind.
-            (FlightState::Landing, Some(pf)) if self.deck_guard().clear(&v, &pf.state) => {
+            (FlightState::Landing, Some(pf)) if deck_clear == Some(true) => {
                 self.touchdown_tilt_limit(&v, pf)
             }
             _ => None,
@@ -713,10 +721,24 @@ impl DeckGuard {
         vehicle: &VehicleState,
         platform: &crate::estimation::PlatformState,
     ) -> Reference {
+        if self.clear(vehicle, platform) {
+            r
+        } else {
+            self.hold(r, vehicle, platform)
+        }
+    }
+
+    /// The reference held on the glide slope (the guard engaged, whether or not it is clear).
+    pub fn hold(
+        &self,
+        r: Reference,
+        vehicle: &VehicleState,
+        platform: &crate::estimation::PlatformState,
+    ) -> Reference {
         let d_m = self.deck_box.distance_m(platform, &vehicle.p_ned_m);
         let h_g = (self.guard_height_m + self.slope * d_m).min(self.max_height_m);
         let floor_z = -(self.deck_height_m + h_g);
-        if r.p_ned_m.z <= floor_z || self.clear(vehicle, platform) {
+        if r.p_ned_m.z <= floor_z {
             return r;
         }
         let mut g = r;

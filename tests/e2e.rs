@@ -249,6 +249,47 @@ impl Drop for Sim {
     }
 }
 
+/// A camera flight in `tmp_dir(dir_name)`: `dynland-sitl` on `scenario` (`seed`, camera on,
+/// `sim_args`) and `dynland fly` against it with the scenario's test params and `time_limit_s`;
+/// the log is `{log_name}.mcap` there.
+struct CameraFlight {
+    sim: Sim,
+    app: Child,
+    log: PathBuf,
+    app_port: u16,
+}
+
+impl CameraFlight {
+    fn start(
+        dir_name: &str,
+        log_name: &str,
+        scenario: &str,
+        seed: u64,
+        sim_args: &[&str],
+        time_limit_s: f64,
+    ) -> Self {
+        let dir = tmp_dir(dir_name);
+        let params = params_for(scenario, &dir);
+        let (app_port, cam_port) = (free_udp_port(), free_tcp_port());
+        let sim = Sim::start_with(scenario, seed, app_port, Some(cam_port), sim_args);
+        let log = dir.join(format!("{log_name}.mcap"));
+        let app = start_fly(
+            &params,
+            app_port,
+            &format!("sitl:127.0.0.1:{cam_port}"),
+            &log,
+            time_limit_s,
+            &dir.join("fly.stderr"),
+        );
+        Self {
+            sim,
+            app,
+            log,
+            app_port,
+        }
+    }
+}
+
 /// Starts `dynland fly --json` against the simulator.
 fn start_fly(
     params: &Path,
@@ -451,41 +492,14 @@ fn given_moving_scenario_when_demo_flies_then_it_lands_within_the_limit() {
 
 /// The robustness tests' flight: `dynland-sitl` on the static scenario (seed 0, camera on) and
 /// `dynland fly` against it (60 s limit), in `tmp_dir(name)`, the log `name.mcap`.
-struct StaticFlight {
-    sim: Sim,
-    app: Child,
-    log: PathBuf,
-    app_port: u16,
-}
-
-impl StaticFlight {
-    fn start(name: &str) -> Self {
-        let dir = tmp_dir(name);
-        let params = params_for("static", &dir);
-        let (app_port, cam_port) = (free_udp_port(), free_tcp_port());
-        let sim = Sim::start("static", 0, app_port, Some(cam_port));
-        let log = dir.join(format!("{name}.mcap"));
-        let app = start_fly(
-            &params,
-            app_port,
-            &format!("sitl:127.0.0.1:{cam_port}"),
-            &log,
-            60.0,
-            &dir.join("fly.stderr"),
-        );
-        Self {
-            sim,
-            app,
-            log,
-            app_port,
-        }
-    }
+fn static_flight(name: &str) -> CameraFlight {
+    CameraFlight::start(name, name, "static", 0, &["--no-gcs"], 60.0)
 }
 
 #[test]
 fn given_sitl_killed_mid_flight_then_app_hands_back_and_finishes_the_log() {
     let _g = one_at_a_time();
-    let StaticFlight { sim, app, log, .. } = StaticFlight::start("kill");
+    let CameraFlight { sim, app, log, .. } = static_flight("kill");
     sim.wait_event("\"armed\"", Duration::from_secs(20));
     // Mid-flight: the static flight lands about 5-6 s after arming now.
     std::thread::sleep(Duration::from_secs(3));
@@ -601,12 +615,12 @@ fn noise_thread(
 #[test]
 fn given_garbage_and_spoofed_datagrams_when_flying_then_counted_and_flight_lands() {
     let _g = one_at_a_time();
-    let StaticFlight {
+    let CameraFlight {
         sim,
         app,
         log,
         app_port,
-    } = StaticFlight::start("garbage");
+    } = static_flight("garbage");
     // Seed 0, as the static landing test: seed 1 tipped over at touchdown (tilt > 20 deg) in 2 of
     // 3 runs with the noise and in a plain `dynland demo --scenario static --seed 1` as well: the
     // landing's own margin, not the link's.
@@ -889,18 +903,13 @@ fn fly_and_land(
 ) -> (Value, PathBuf) {
     let mut misses = Vec::new();
     for seed in LANDING_SEEDS {
-        let dir = tmp_dir(&format!("{name}-{seed}"));
-        let params = params_for(scenario, &dir);
-        let (app_port, cam_port) = (free_udp_port(), free_tcp_port());
-        let sim = Sim::start_with(scenario, seed, app_port, Some(cam_port), sim_args);
-        let log = dir.join(format!("{name}.mcap"));
-        let app = start_fly(
-            &params,
-            app_port,
-            &format!("sitl:127.0.0.1:{cam_port}"),
-            &log,
+        let CameraFlight { sim, app, log, .. } = CameraFlight::start(
+            &format!("{name}-{seed}"),
+            name,
+            scenario,
+            seed,
+            sim_args,
             time_limit_s,
-            &dir.join("fly.stderr"),
         );
         let (st, report) = finish_fly(app, Duration::from_secs_f64(time_limit_s + 30.0));
         let outcome = sim.outcome(Duration::from_secs(20));
