@@ -681,7 +681,6 @@ mod tests {
     fn given_low_and_slow_but_outside_the_safe_box_then_no_end_until_inside() {
         let p = params();
         let (mut f, t) = fsm_in(FlightState::Landing);
-        let pf = platform(t);
         let mut i = hovering(t, 1.0);
         i.last_detection_s = Some(t);
         let deck_z = -p.platform.deck_height_m;
@@ -719,7 +718,6 @@ mod tests {
             }
             r => panic!("{r:?}"),
         }
-        let _ = pf;
     }
 
     #[test]
