@@ -21,7 +21,9 @@ import numpy as np
 from pupil_apriltags import Detector
 
 ROOT = Path(os.environ.get("DYNLAND_ROOT", Path(__file__).resolve().parents[2]))
-BIN = ROOT / "target" / "release" / "dynland"
+# Cargo's target directory (CARGO_TARGET_DIR, relative to the repository, when set).
+TARGET = ROOT / os.environ.get("CARGO_TARGET_DIR", "target")
+BIN = TARGET / "release" / "dynland"
 
 
 def read_pgm(path):

@@ -15,7 +15,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(os.environ.get("DYNLAND_ROOT", Path(__file__).resolve().parents[2]))
-BINARY = ROOT / "target" / "release" / "dynland-sitl"
+# Cargo's target directory (CARGO_TARGET_DIR, relative to the repository, when set).
+TARGET = ROOT / os.environ.get("CARGO_TARGET_DIR", "target")
+BINARY = TARGET / "release" / "dynland-sitl"
 SCENARIO = ROOT / "params" / "scenarios" / "moving.toml"
 
 

@@ -13,8 +13,10 @@ from pathlib import Path
 from mcap.reader import make_reader
 
 ROOT = Path(os.environ.get("DYNLAND_ROOT", Path(__file__).resolve().parents[2]))
-APP = ROOT / "target" / "release" / "dynland"
-SITL = ROOT / "target" / "release" / "dynland-sitl"
+# Cargo's target directory (CARGO_TARGET_DIR, relative to the repository, when set).
+TARGET = ROOT / os.environ.get("CARGO_TARGET_DIR", "target")
+APP = TARGET / "release" / "dynland"
+SITL = TARGET / "release" / "dynland-sitl"
 
 CHANNELS = [
     "/vehicle/state",

@@ -23,7 +23,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_pupil import read_pgm, set_min_white_black_diff  # noqa: E402
 
 ROOT = Path(os.environ.get("DYNLAND_ROOT", Path(__file__).resolve().parents[2]))
-BIN = ROOT / "target" / "release" / "dynland"
+# Cargo's target directory (CARGO_TARGET_DIR, relative to the repository, when set).
+TARGET = ROOT / os.environ.get("CARGO_TARGET_DIR", "target")
+BIN = TARGET / "release" / "dynland"
 PARAMS = ROOT / "params" / "default.toml"
 TOL_PX = 0.05
 

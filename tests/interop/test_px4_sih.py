@@ -27,10 +27,12 @@ import unittest
 from pathlib import Path
 
 ROOT = Path(os.environ.get("DYNLAND_ROOT", Path(__file__).resolve().parents[2]))
+# Cargo's target directory (CARGO_TARGET_DIR, relative to the repository, when set).
+TARGET = ROOT / os.environ.get("CARGO_TARGET_DIR", "target")
 PX4_DIR = os.environ.get("DYNLAND_PX4_DIR")
 # Another params file to fly (default: the shipped params/default.toml).
 PARAMS = Path(os.environ.get("DYNLAND_PX4_PARAMS", ROOT / "params" / "default.toml"))
-APP = ROOT / "target" / "release" / "dynland"
+APP = TARGET / "release" / "dynland"
 SHARED = ROOT.parent / "shared" / "px4-sitl"
 # Flight 1: the ground vehicle circles (radius 15 m: at most 31 m from home, inside the app's
 # 60 m geofence, fsm.geofence_radius_m); Search starts about 15 s after the ground vehicle, so
