@@ -121,6 +121,8 @@ pub struct TickSummary {
     pub replan: Option<ReplanSummary>,
     /// The vehicle position the tick flew on (telemetry propagated to the tick), NED, m.
     pub vehicle_p_ned_m: Option<Vector3<f64>>,
+    /// The vehicle velocity the tick flew on (telemetry), NED, m/s.
+    pub vehicle_v_ned_mps: Option<Vector3<f64>>,
     /// The deck height the tick flew on (tag-measured, in the autopilot's frame), m.
     pub deck_height_m: f64,
 }
@@ -828,6 +830,7 @@ impl CompanionNode {
             vision_fused,
             replan,
             vehicle_p_ned_m: vehicle.map(|v| v.p_ned_m),
+            vehicle_v_ned_mps: vehicle.map(|v| v.v_ned_mps),
             deck_height_m: self.lander.deck().height_m(),
         });
         if o.platform.is_some() {

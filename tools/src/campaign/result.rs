@@ -115,6 +115,8 @@ pub struct TraceRow {
     pub replan: ReplanTrace,
     /// The vehicle position the app flew on (its telemetry), NED, m (NaN when none).
     pub app_p_ned_m: [f64; 3],
+    /// The vehicle velocity the app flew on (its telemetry), NED, m/s (NaN when none).
+    pub app_v_ned_mps: [f64; 3],
     /// The app's deck height in the autopilot's frame, m (NaN when none).
     pub app_deck_height_m: f64,
     /// The deck's true height in the world frame, m.
@@ -123,7 +125,7 @@ pub struct TraceRow {
 
 impl TraceRow {
     /// CSV header matching [`TraceRow::csv`].
-    pub const CSV_HEADER: &'static str = "t_s,state,n_m,e_m,d_m,vn_mps,ve_mps,vd_mps,ref_n_m,ref_e_m,ref_d_m,est_n_m,est_e_m,est_speed_mps,est_heading_rad,true_n_m,true_e_m,true_speed_mps,true_heading_rad,vision_fused,tilt_deg,tgt_n_m,tgt_e_m,tgt_d_m,lead_s,steps,min_time,app_n_m,app_e_m,app_d_m,app_deck_h_m,true_deck_h_m";
+    pub const CSV_HEADER: &'static str = "t_s,state,n_m,e_m,d_m,vn_mps,ve_mps,vd_mps,ref_n_m,ref_e_m,ref_d_m,est_n_m,est_e_m,est_speed_mps,est_heading_rad,true_n_m,true_e_m,true_speed_mps,true_heading_rad,vision_fused,tilt_deg,tgt_n_m,tgt_e_m,tgt_d_m,lead_s,steps,min_time,app_n_m,app_e_m,app_d_m,app_deck_h_m,true_deck_h_m,app_vn_mps,app_ve_mps,app_vd_mps";
 
     /// One CSV line (no newline).
     pub fn csv(&self) -> String {
@@ -148,6 +150,7 @@ impl TraceRow {
             .chain(&[r.lead_time_s, r.steps, r.min_time])
             .chain(&self.app_p_ned_m)
             .chain(&[self.app_deck_height_m, self.true_deck_height_m])
+            .chain(&self.app_v_ned_mps)
         {
             v.push(format!("{x:.4}"));
         }

@@ -423,12 +423,15 @@ fn detect(
 /// A trace row of the tick just run: the node's view next to the world's truth.
 fn trace_tick(node: &CompanionNode, out: &NodeOutput, world: &World, now: f64, obs: &mut Observed) {
     let ending = matches!(node.phase(), MissionPhase::Ending { .. });
-    let (app_p, app_deck) = out.tick.map_or(([f64::NAN; 3], f64::NAN), |t| {
-        (
-            t.vehicle_p_ned_m.map_or([f64::NAN; 3], Into::into),
-            t.deck_height_m,
-        )
-    });
+    let (app_p, app_v, app_deck) = out
+        .tick
+        .map_or(([f64::NAN; 3], [f64::NAN; 3], f64::NAN), |t| {
+            (
+                t.vehicle_p_ned_m.map_or([f64::NAN; 3], Into::into),
+                t.vehicle_v_ned_mps.map_or([f64::NAN; 3], Into::into),
+                t.deck_height_m,
+            )
+        });
     let row = match out.tick {
         Some(t) => Some((
             t.state,
@@ -480,6 +483,7 @@ fn trace_tick(node: &CompanionNode, out: &NodeOutput, world: &World, now: f64, o
             .to_degrees(),
         replan,
         app_p_ned_m: app_p,
+        app_v_ned_mps: app_v,
         app_deck_height_m: app_deck,
         true_deck_height_m: -p.p_ned_m.z,
     });
