@@ -151,6 +151,17 @@ pub struct Lander {
     last_received_s: Option<f64>,
     /// The deck's safe box (the descent below the guard height waits for it).
     deck_box: DeckBox,
+    /// End: when it began, and the vehicle's platform-frame position then (x, y, m) and NED
+    /// height (z, m), held while the controller sinks onto the deck (`fsm.end_track_s`).
+    end_anchor: Option<EndAnchor>,
+}
+
+/// Where End began: the touchdown the controller holds while it sinks onto the deck.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct EndAnchor {
+    t_s: f64,
+    xy_plat_m: nalgebra::Vector2<f64>,
+    z_ned_m: f64,
 }
 
 impl Lander {
@@ -181,6 +192,7 @@ impl Lander {
             deck: DeckHeight::new(&params.platform),
             last_received_s: None,
             deck_box: DeckBox::new(params),
+            end_anchor: None,
         })
     }
 
@@ -399,8 +411,16 @@ impl Lander {
         };
         let reference = match fsm_out.state {
             FlightState::End => {
-                out.command = LanderCommand::MotorsOff;
-                return out;
+                match platform
+                    .as_ref()
+                    .and_then(|pf| self.end_track(now_s, &v, pf))
+                {
+                    Some(r) => Some(r),
+                    None => {
+                        out.command = LanderCommand::MotorsOff;
+                        return out;
+                    }
+                }
             }
             FlightState::Failsafe => {
                 out.command = LanderCommand::HandBack;
@@ -459,6 +479,10 @@ impl Lander {
             (FlightState::Landing, Some(pf)) if deck_clear == Some(true) => {
                 self.touchdown_tilt_limit(&v, pf)
             }
+            (FlightState::End, Some(pf)) => Some(
+                self.touchdown_tilt_limit(&v, pf)
+                    .unwrap_or(self.params.control.touchdown_max_tilt_rad),
+            ),
             _ => None,
         };
         // The vertical estimate adapts both ways in free flight, clear of the start point; below
@@ -550,6 +574,38 @@ impl Lander {
             height_m,
             d_m,
         )
+    }
+
+    /// End, while `fsm.end_track_s` has not run out: the reference that holds the vehicle's
+    /// platform-frame position of the End transition r = (x, y), moving with the platform
+    /// (v = v_P + ω × r), and sinks from the height of that moment at `fsm.end_track_sink_mps`.
+    /// `None` once the time is up (then the motors are cut).
+    fn end_track(
+        &mut self,
+        now_s: f64,
+        v: &VehicleState,
+        pf: &PlatformEstimate,
+    ) -> Option<Reference> {
+        let f = &self.params.fsm;
+        let a = *self.end_anchor.get_or_insert(EndAnchor {
+            t_s: now_s,
+            xy_plat_m: DeckBox::platform_xy_m(&pf.state, &v.p_ned_m),
+            z_ned_m: v.p_ned_m.z,
+        });
+        let dt_s = now_s - a.t_s;
+        if dt_s >= f.end_track_s {
+            return None;
+        }
+        let h = pf.state.heading_unit();
+        let r_ne = h * a.xy_plat_m.x + nalgebra::Vector2::new(-h.y, h.x) * a.xy_plat_m.y;
+        let p_ne = pf.state.p_ne_m + r_ne;
+        let w = pf.state.yaw_rate_radps;
+        let v_ne = pf.state.v_ne_mps() + nalgebra::Vector2::new(-w * r_ne.y, w * r_ne.x);
+        Some(Reference {
+            p_ned_m: Vector3::new(p_ne.x, p_ne.y, a.z_ned_m + f.end_track_sink_mps * dt_s),
+            v_ned_mps: Vector3::new(v_ne.x, v_ne.y, f.end_track_sink_mps),
+            a_ned_mps2: Vector3::zeros(),
+        })
     }
 
     fn hold(v: &VehicleState) -> Reference {
@@ -847,9 +903,17 @@ mod tests {
     }
 
     /// Point-mass "autopilot": applies the setpoint's specific force exactly.
-    fn step(p: &mut Vector3<f64>, v: &mut Vector3<f64>, sp: &AttitudeSetpoint, b: f64, dt: f64) {
+    /// One Euler step of a point mass under the setpoint's thrust, gravity and `drag_mps2`.
+    fn step(
+        p: &mut Vector3<f64>,
+        v: &mut Vector3<f64>,
+        sp: &AttitudeSetpoint,
+        b: f64,
+        dt: f64,
+        drag_mps2: Vector3<f64>,
+    ) {
         let f = sp.q_ned_frd * Vector3::new(0.0, 0.0, -sp.thrust_norm * b);
-        let mut a = f + Vector3::new(0.0, 0.0, GRAVITY_MPS2);
+        let mut a = f + Vector3::new(0.0, 0.0, GRAVITY_MPS2) + drag_mps2;
         if p.z >= 0.0 && a.z > 0.0 {
             a.z = 0.0;
             v.z = v.z.min(0.0);
@@ -869,6 +933,8 @@ mod tests {
         t: f64,
         states: Vec<FlightState>,
         modes: Vec<PlanMode>,
+        /// Time and position of the End transition.
+        end: Option<(f64, Vector3<f64>)>,
     }
 
     #[test]
@@ -906,8 +972,9 @@ mod tests {
     }
 
     /// Flies `params` on a point mass with GPS-like (2 Hz) and vision-like (30 Hz, within
-    /// 3.5 m behind the plate) measurements of a static platform, until the motors stop or
-    /// 40 s; records the FSM states and the accepted plan modes.
+    /// 3.5 m behind the plate) measurements of a static platform, in the drag of the app's own
+    /// wind model, until the motors stop or 40 s; records the FSM states and the accepted plan
+    /// modes.
     fn fly_static_mission(params: &Params) -> Mission {
         let mut modes: Vec<PlanMode> = vec![];
         let mut lander = Lander::new(params).unwrap();
@@ -922,6 +989,7 @@ mod tests {
         let dt = 0.01;
         let mut t: f64 = 0.0;
         let mut states = vec![FlightState::StandBy];
+        let mut end = None;
         while t < 40.0 {
             let mut meas = vec![];
             if (t / 0.5).fract() < dt / 0.5 {
@@ -965,6 +1033,9 @@ mod tests {
             );
             if let Some(tr) = out.transition {
                 states.push(tr.to);
+                if tr.to == FlightState::End {
+                    end = Some((t, p));
+                }
             }
 
             if let Some(r) = out.replan.filter(|r| r.accepted) {
@@ -973,7 +1044,12 @@ mod tests {
                 }
             }
             match out.command {
-                LanderCommand::Setpoint(sp) => step(&mut p, &mut v, &sp, b, dt),
+                // The air drags the point mass as the controller's model says (the wind model
+                // exact: the mission's logic is under test here, not the model's error).
+                LanderCommand::Setpoint(sp) => {
+                    let drag = out.control.map_or(Vector3::zeros(), |c| c.f_hat_ned_mps2);
+                    step(&mut p, &mut v, &sp, b, dt, drag);
+                }
                 LanderCommand::MotorsOff => break,
                 LanderCommand::HandBack => panic!("failsafe: {:?}", out.transition),
                 LanderCommand::Idle => {}
@@ -987,6 +1063,7 @@ mod tests {
             t,
             states,
             modes,
+            end,
         }
     }
 
@@ -1098,6 +1175,31 @@ mod tests {
         );
         assert_over_deck_box(&params, &m);
         assert!(m.lander.first_detection_s().is_some());
+    }
+
+    #[test]
+    fn given_end_when_tracking_then_the_position_on_the_deck_is_held_while_sinking_until_the_cut() {
+        // Given the default params (End tracks for fsm.end_track_s) on the point-mass mission
+        let params = Params::defaults().unwrap();
+        assert!(params.fsm.end_track_s > 0.0);
+        // When it flies to End and on until the lander cuts the motors
+        let m = fly_static_mission(&params);
+        let (t_end, p_end) = m.end.expect("End reached");
+        // Then the cut comes end_track_s after End (one 10 ms tick of slack)
+        let tracked_s = m.t - t_end;
+        assert!(
+            (tracked_s - params.fsm.end_track_s).abs() <= 0.011,
+            "tracked {tracked_s} s"
+        );
+        // And meanwhile the vehicle kept its place over the static deck and sank
+        let moved_m = (m.p.xy() - p_end.xy()).norm();
+        assert!(moved_m < 0.03, "moved {moved_m} m horizontally");
+        assert!(m.p.z - p_end.z > 0.05, "sank {} m", m.p.z - p_end.z);
+        // And with end_track_s = 0 the motors are cut at the End transition itself
+        let mut at_once = params.clone();
+        at_once.fsm.end_track_s = 0.0;
+        let m = fly_static_mission(&at_once);
+        assert_eq!(m.end.map(|(t, _)| t), Some(m.t));
     }
 
     #[test]

@@ -192,6 +192,12 @@ pub struct ControlParams {
     pub phi_xy_mps: f64,
     /// Boundary-layer thickness Phi, vertical axis, m/s.
     pub phi_z_mps: f64,
+    /// Most gain K / Phi inside the boundary layer, horizontal axes, 1/s: Phi widens to
+    /// K / this when K is large (Slotine's balance condition; the loop's bandwidth stays below
+    /// what the autopilot's attitude response and the telemetry delay allow).
+    pub layer_gain_max_xy_per_s: f64,
+    /// The same for the vertical axis, 1/s.
+    pub layer_gain_max_z_per_s: f64,
     /// Sliding-condition margin eta, horizontal axes, m/s².
     pub eta_xy_mps2: f64,
     /// Sliding-condition margin eta, vertical axis, m/s².
@@ -355,6 +361,12 @@ pub struct FsmParams {
     /// End: largest tilt at which the motors may be cut (file key `end_max_tilt_deg`).
     #[serde(rename = "end_max_tilt_deg", deserialize_with = "deg_to_rad")]
     pub end_max_tilt_rad: f64,
+    /// End: how long the controller keeps flying after End (holding the vehicle's position on
+    /// the platform, the touchdown tilt limit, sinking) before the motors are cut, s (0: cut at
+    /// once).
+    pub end_track_s: f64,
+    /// End: the sink speed of that reference, m/s.
+    pub end_track_sink_mps: f64,
     /// Failsafe: vehicle state older than this, s.
     pub state_stale_timeout_s: f64,
     /// Failsafe: no platform measurement (GPS or vision) for this long, s.
@@ -845,6 +857,16 @@ impl Params {
         pos("control.lambda_z_per_s", c.lambda_z_per_s, 50.0)?;
         pos("control.phi_xy_mps", c.phi_xy_mps, 10.0)?;
         pos("control.phi_z_mps", c.phi_z_mps, 10.0)?;
+        pos(
+            "control.layer_gain_max_xy_per_s",
+            c.layer_gain_max_xy_per_s,
+            1000.0,
+        )?;
+        pos(
+            "control.layer_gain_max_z_per_s",
+            c.layer_gain_max_z_per_s,
+            1000.0,
+        )?;
         pos("control.eta_xy_mps2", c.eta_xy_mps2, 20.0)?;
         pos("control.eta_z_mps2", c.eta_z_mps2, 20.0)?;
         pos("control.k_max_mps2", c.k_max_mps2, 50.0)?;
@@ -1113,6 +1135,8 @@ impl Params {
             45.0,
             false,
         )?;
+        nonneg("fsm.end_track_s", f.end_track_s, 2.0)?;
+        pos("fsm.end_track_sink_mps", f.end_track_sink_mps, 1.0)?;
         pos("fsm.state_stale_timeout_s", f.state_stale_timeout_s, 10.0)?;
         pos(
             "fsm.platform_stale_timeout_s",

@@ -108,6 +108,8 @@ pub struct BlscStatus {
     pub s_ned_mps: [f64; 3],
     /// Last switching gain, NED, m/s².
     pub k_ned_mps2: [f64; 3],
+    /// Last boundary-layer thickness (the params value, widened by the balance condition), NED, m/s.
+    pub phi_ned_mps: [f64; 3],
 }
 
 /// Errors building the controller.
@@ -131,6 +133,7 @@ pub struct Blsc {
     variant: ControllerVariant,
     lambda: Vector3<f64>,
     phi: Vector3<f64>,
+    layer_gain_max: Vector3<f64>,
     eta: Vector3<f64>,
     k_max: f64,
     c_hat: f64,
@@ -167,6 +170,11 @@ impl Blsc {
             variant,
             lambda: Vector3::new(c.lambda_xy_per_s, c.lambda_xy_per_s, c.lambda_z_per_s),
             phi: Vector3::new(c.phi_xy_mps, c.phi_xy_mps, c.phi_z_mps),
+            layer_gain_max: Vector3::new(
+                c.layer_gain_max_xy_per_s,
+                c.layer_gain_max_xy_per_s,
+                c.layer_gain_max_z_per_s,
+            ),
             eta: Vector3::new(c.eta_xy_mps2, c.eta_xy_mps2, c.eta_z_mps2),
             k_max: c.k_max_mps2,
             c_hat: params.vehicle.drag_coeff_hat_per_m,
@@ -276,7 +284,9 @@ impl Blsc {
         };
         let (f_hat, f_bar) = self.drag_and_bound(&v_air, wind.sigma_mps, &wind.u_w_ned);
         let k = (f_bar + self.eta).map(|x| x.min(self.k_max));
-        let sat = s.component_div(&self.phi).map(|x| x.clamp(-1.0, 1.0));
+        // Balance condition: Φ ≥ K / β, so that K sat(s/Φ) never has a slope above β.
+        let phi = self.phi.sup(&k.component_div(&self.layer_gain_max));
+        let sat = s.component_div(&phi).map(|x| x.clamp(-1.0, 1.0));
         let dt = self.last_now_s.map_or(0.0, |t| (now_s - t).clamp(0.0, 0.1));
         self.last_now_s = Some(now_s);
         let adapt = match input.adapt {
@@ -305,7 +315,7 @@ impl Blsc {
             .mapper
             .map_with_tilt(&f_thrust, input.yaw_sp_rad, input.max_tilt_rad);
         self.status.ticks += 1;
-        if (0..3).any(|i| s[i].abs() > self.phi[i]) {
+        if (0..3).any(|i| s[i].abs() > phi[i]) {
             self.status.outside_layer_ticks += 1;
         }
         if setpoint.tilt_limited || setpoint.thrust_saturated {
@@ -316,6 +326,7 @@ impl Blsc {
         self.status.d_hat_xy_mps2 = self.d_hat_xy.into();
         self.status.hover_thrust_est_norm = self.hover_thrust_est_norm();
         self.status.k_ned_mps2 = k.into();
+        self.status.phi_ned_mps = phi.into();
         BlscOutput {
             setpoint,
             a_cmd_ned_mps2: a_cmd,
@@ -392,6 +403,40 @@ mod tests {
             "{}",
             out.a_cmd_ned_mps2
         );
+    }
+
+    #[test]
+    fn given_a_gain_above_the_layer_slope_cap_then_the_layer_widens_to_k_over_the_cap() {
+        // Given a large switching gain (η = 3 m/s², the standard variant at rest: K = η) and a
+        // 0.3 m/s layer, with the slope K / Φ capped at 4 1/s
+        let mut p = params();
+        p.control.eta_xy_mps2 = 3.0;
+        p.control.layer_gain_max_xy_per_s = 4.0;
+        let mut c = Blsc::with_variant(&p, ControllerVariant::Standard).unwrap();
+        let e = 0.01; // s = λ e = 0.02 m/s, inside either layer
+                      // When the vehicle is e north of its reference
+        let out = c.update(
+            0.0,
+            &BlscInput {
+                p_ned_m: Vector3::new(e, 0.0, -1.0),
+                v_ned_mps: Vector3::zeros(),
+                reference: hold(Vector3::new(0.0, 0.0, -1.0)),
+                platform: None,
+                max_tilt_rad: None,
+                adapt: Adapt::Off,
+                yaw_sp_rad: 0.0,
+            },
+        );
+        // Then Φ = K / 4 = 0.75 m/s (not 0.3) and the command is −β s: a slope of 4, not 10
+        let s_x = p.control.lambda_xy_per_s * e;
+        assert!((c.status().phi_ned_mps[0] - 0.75).abs() < 1e-12);
+        assert!(
+            (out.a_cmd_ned_mps2.x + 4.0 * s_x).abs() < 1e-12,
+            "{}",
+            out.a_cmd_ned_mps2.x
+        );
+        // And the vertical axis, below its cap, keeps its own Φ
+        assert!((c.status().phi_ned_mps[2] - p.control.phi_z_mps).abs() < 1e-12);
     }
 
     #[test]
@@ -498,7 +543,7 @@ mod tests {
             );
             if t > 1.0 {
                 total += 1;
-                if out.s_ned_mps.x.abs() <= ctl.phi.x {
+                if out.s_ned_mps.x.abs() <= ctl.status().phi_ned_mps[0] {
                     inside += 1;
                 }
                 max_err = max_err.max((pos - reference(t).p_ned_m).x.abs());
@@ -543,7 +588,8 @@ mod tests {
             in_s * 100.0,
             err_s
         );
-        // The bound F̄ covers 2σ gusts and the c error, so the aware controller leaves the layer
+        // The bound F̄ covers 2σ gusts and the c error, so the aware controller leaves the layer (as
+        // widened by the balance condition: the test counts against the Φ of each tick)
         // only in the rarer >2σ excursions; the standard one, blind to a 3-4 m/s mean wind,
         // leaves it much more often and tracks several times worse.
         assert!(in_t > 0.95, "turbulent inside fraction {in_t}");
