@@ -310,6 +310,11 @@ impl Lander {
         if let Some(v) = input.vehicle {
             if self.home_ned_m.is_none() {
                 self.home_ned_m = Some(v.p_ned_m);
+                // On the ground at the start (PX4's land detector says so): the deck stands
+                // `platform.deck_height_m` above this ground, wherever PX4's origin is.
+                if input.autopilot_landed {
+                    self.deck.set_ground(v.p_ned_m.z);
+                }
                 let x_b = v.q_ned_frd * Vector3::x();
                 self.home_yaw_rad = x_b.y.atan2(x_b.x);
             }

@@ -38,6 +38,7 @@ pub enum DeckUpdate {
 /// The deck-height filter (module documentation).
 #[derive(Debug, Clone, PartialEq)]
 pub struct DeckHeight {
+    params_m: f64,
     prior_m: f64,
     prior_var_m2: f64,
     drift_m2_per_s: f64,
@@ -66,6 +67,7 @@ impl DeckHeight {
     pub fn new(p: &PlatformParams) -> Self {
         let prior_var_m2 = p.deck_height_prior_sigma_m * p.deck_height_prior_sigma_m;
         Self {
+            params_m: p.deck_height_m,
             prior_m: p.deck_height_m,
             prior_var_m2,
             drift_m2_per_s: p.deck_height_drift_m_per_sqrt_s * p.deck_height_drift_m_per_sqrt_s,
@@ -79,10 +81,26 @@ impl DeckHeight {
 
     /// Back to the prior.
     pub fn reset(&mut self) {
+        self.prior_m = self.params_m;
         self.height_m = self.prior_m;
         self.var_m2 = self.prior_var_m2;
         self.t_s = None;
         self.measurements = 0;
+    }
+
+    /// The ground the vehicle took off from is at NED down `ground_z_ned_m` in the autopilot's
+    /// frame: the prior becomes `platform.deck_height_m` above it, h₀ = deck_height_m − z_g
+    /// (PX4's EKF2 puts its origin where it initialised and may re-base its height after that:
+    /// SIH here had the ground at z = −0.54 m by the time it was ready to arm). Until a tag
+    /// measures the deck, the height follows; a measured height is kept.
+    pub fn set_ground(&mut self, ground_z_ned_m: f64) {
+        if !ground_z_ned_m.is_finite() {
+            return;
+        }
+        self.prior_m = self.params_m - ground_z_ned_m;
+        if self.measurements == 0 {
+            self.height_m = self.prior_m;
+        }
     }
 
     /// Deck height above the local origin, m (NED z of the deck = −this).
@@ -100,7 +118,7 @@ impl DeckHeight {
         DeckStatus {
             height_m: self.height_m,
             sigma_m: self.var_m2.sqrt(),
-            offset_from_params_m: self.height_m - self.prior_m,
+            offset_from_params_m: self.height_m - self.params_m,
             measurements: self.measurements,
         }
     }
@@ -143,6 +161,30 @@ mod tests {
             deck_height_drift_m_per_sqrt_s: 0.02,
             deck_height_gate_sigma: 4.0,
         }
+    }
+
+    #[test]
+    fn given_the_ground_above_the_origin_when_set_then_the_prior_follows_until_a_tag_measures() {
+        // Given the params' 0.4 m deck and PX4's origin 0.54 m below the take-off ground
+        let p = params();
+        let mut d = DeckHeight::new(&p);
+        // When the ground is set at z = -0.54 m
+        d.set_ground(-0.54);
+        // Then the deck is 0.94 m above the origin, 0.54 m off the params value, unmeasured
+        assert!((d.height_m() - 0.94).abs() < 1e-12);
+        assert!((d.status().offset_from_params_m - 0.54).abs() < 1e-12);
+        assert!(!d.measured());
+        // And once a tag measured the deck, a new ground does not move it
+        assert!(matches!(
+            d.update(1.0, -0.95, 1e-4),
+            DeckUpdate::Accepted { .. }
+        ));
+        let h = d.height_m();
+        d.set_ground(0.0);
+        assert_eq!(d.height_m(), h);
+        // And a reset goes back to the params file's value
+        d.reset();
+        assert!((d.height_m() - p.deck_height_m).abs() < 1e-12);
     }
 
     #[test]

@@ -69,19 +69,22 @@ class Gcs(threading.Thread):
 
 
 def follow_stats(log, from_s=10.0, to_s=70.0):
-    """(FSM transitions, height above start samples, distances to the standoff) from `from_s` to
-    `to_s` of Search (the app's log: its vehicle state and platform estimate)."""
+    """(FSM transitions, height above the ground at arming samples, distances to the standoff)
+    from `from_s` to `to_s` of Search (the app's log: its vehicle state and platform estimate)."""
     from mcap.reader import make_reader
     import bisect
-    veh, plat, fsm = [], [], []
+    veh, plat, fsm, events = [], [], [], []
     with open(log, "rb") as f:
         for _, ch, msg in make_reader(f).iter_messages():
             d = json.loads(msg.data)
             t = msg.log_time / 1e9
-            {"/vehicle/state": veh, "/platform/estimate": plat, "/fsm/transition": fsm}.get(
-                ch.topic, []).append((t, d))
+            {"/vehicle/state": veh, "/platform/estimate": plat, "/fsm/transition": fsm,
+             "/app/event": events}.get(ch.topic, []).append((t, d))
     t_search = next(t for t, d in fsm if d["to"] == "search")
-    z0 = veh[0][1]["p_ned_m"][2]
+    # The ground: PX4's z when the app armed (EKF2 re-bases its height after boot, so the first
+    # state the app heard can be decimetres off the ground the vehicle stands on).
+    t_armed = next(t for t, d in events if "armed in OFFBOARD" in json.dumps(d))
+    z0 = [d for t, d in veh if t <= t_armed][-1]["p_ned_m"][2]
     pt = [t for t, _ in plat]
     hs, ds = [], []
     for t, d in veh:
