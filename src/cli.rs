@@ -35,6 +35,10 @@ pub struct FlyArgs {
     /// Ground vehicle link override (same forms; empty: the autopilot's link).
     #[arg(long)]
     pub ground_vehicle_link: Option<String>,
+    /// The autopilot's address override (`app.autopilot_peer`): IP:PORT or IP; its system id
+    /// from any other address is ignored as spoofed.
+    #[arg(long)]
+    pub autopilot_peer: Option<String>,
     /// Camera source override, e.g. sitl:127.0.0.1:5601, v4l2:/dev/video0, none.
     #[arg(long)]
     pub camera: Option<String>,
@@ -86,6 +90,9 @@ pub fn run_fly(a: FlyArgs) -> Result<bool, String> {
     }
     if let Some(x) = a.ground_vehicle_link {
         p.app.ground_vehicle_link = x;
+    }
+    if let Some(x) = a.autopilot_peer {
+        p.app.autopilot_peer = x;
     }
     if let Some(c) = a.camera {
         p.camera.source = c;

@@ -412,6 +412,12 @@ pub struct AppParams {
     pub autopilot_sysid: u8,
     /// MAVLink system id of the ground vehicle (GLOBAL_POSITION_INT source).
     pub ground_vehicle_sysid: u8,
+    /// The autopilot's network address (`IP:PORT`, or `IP` for any port); empty: the first
+    /// address it is heard from (`udpout:` links: the link's peer). Its system id from any
+    /// other address is spoofed and ignored ([`crate::node::pins`]).
+    pub autopilot_peer: String,
+    /// The ground vehicle's network address on its link, same forms; empty: the first one.
+    pub ground_vehicle_peer: String,
     /// Our own system id (HEARTBEAT as MAV_TYPE_ONBOARD_CONTROLLER, component 191).
     pub own_sysid: u8,
     /// Local origin of the NED frame: [lat_deg, lon_deg, alt_m], or empty to take the
@@ -1151,6 +1157,18 @@ impl Params {
                         "empty (the autopilot's link), or {link_forms} ({})",
                         e.problem
                     ),
+                ));
+            }
+        }
+        for (key, text) in [
+            ("app.autopilot_peer", &a.autopilot_peer),
+            ("app.ground_vehicle_peer", &a.ground_vehicle_peer),
+        ] {
+            if let Err(e) = crate::node::pins::PeerSpec::parse(text) {
+                return Err(invalid(
+                    key,
+                    format!("\"{text}\""),
+                    format!("empty (learned from the first message), IP or IP:PORT ({e})"),
                 ));
             }
         }

@@ -187,8 +187,10 @@ impl Sim {
             .arg(e2e_scenario(scenario))
             .args(["--seed", &seed.to_string(), "--json"])
             .args(extra)
-            .args(["--offboard-port", &app_port.to_string()])
-            .args(["--offboard-local-port", "0", "--linger-s", "3"]);
+            .args(["--offboard-port", &app_port.to_string(), "--linger-s", "3"]);
+        if !extra.contains(&"--offboard-local-port") {
+            cmd.args(["--offboard-local-port", "0"]);
+        }
         match camera_port {
             Some(p) => cmd.args(["--camera-port", &p.to_string()]),
             None => cmd.arg("--no-camera"),
@@ -299,6 +301,19 @@ fn start_fly(
     time_limit_s: f64,
     stderr: &Path,
 ) -> Child {
+    start_fly_with(params, app_port, camera, log, time_limit_s, stderr, &[])
+}
+
+/// [`start_fly`] with more `dynland fly` arguments.
+fn start_fly_with(
+    params: &Path,
+    app_port: u16,
+    camera: &str,
+    log: &Path,
+    time_limit_s: f64,
+    stderr: &Path,
+    extra: &[&str],
+) -> Child {
     Command::new(app_bin())
         .current_dir(root())
         .arg("fly")
@@ -309,6 +324,7 @@ fn start_fly(
         .arg("--log")
         .arg(log)
         .args(["--time-limit-s", &time_limit_s.to_string(), "--json"])
+        .args(extra)
         .env("RUST_LOG", "info")
         .stdout(Stdio::piped())
         .stderr(std::fs::File::create(stderr).expect("stderr file"))
@@ -1031,4 +1047,203 @@ fn given_the_ground_vehicle_on_its_own_link_when_flying_then_it_lands() {
         report["link"]["foreign"].as_u64().unwrap_or(0) > 100,
         "report: {report}"
     );
+}
+
+/// Encodes `msg` as the autopilot's (system 1, component 1: what [`link::classify`] takes for
+/// the autopilot; [`link::encode`] writes the app's component 191).
+fn encode_as_autopilot(buf: &mut Vec<u8>, sequence: u8, msg: &MavMessage) {
+    buf.clear();
+    let header = mavlink::MavHeader {
+        system_id: 1,
+        component_id: 1,
+        sequence,
+    };
+    mavlink::write_v2_msg(buf, header, msg).expect("encode");
+}
+
+/// A HEARTBEAT as PX4's (system 1, component 1) in POSCTL, ready to arm: what an impostor of
+/// the autopilot sends.
+fn px4_heartbeat() -> MavMessage {
+    MavMessage::HEARTBEAT(c::HEARTBEAT_DATA {
+        custom_mode: 3 << 16,
+        mavtype: c::MavType::MAV_TYPE_QUADROTOR,
+        autopilot: c::MavAutopilot::MAV_AUTOPILOT_PX4,
+        base_mode: c::MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        system_status: c::MavState::MAV_STATE_STANDBY,
+        mavlink_version: 3,
+    })
+}
+
+/// Sends the autopilot's HEARTBEAT (system 1) to the app's port from a socket of its own, 5 a
+/// second, until `stop`; returns the socket's address at once and the count sent at the end.
+fn impostor_heartbeats(
+    app_port: u16,
+    stop: Arc<AtomicBool>,
+) -> (std::net::SocketAddr, std::thread::JoinHandle<u64>) {
+    let s = UdpSocket::bind("127.0.0.1:0").expect("impostor socket");
+    let addr = s.local_addr().expect("impostor addr");
+    let h = std::thread::spawn(move || {
+        let mut frame = vec![];
+        let mut n = 0u64;
+        while !stop.load(Ordering::Relaxed) {
+            encode_as_autopilot(&mut frame, n as u8, &px4_heartbeat());
+            if s.send_to(&frame, ("127.0.0.1", app_port)).is_ok() {
+                n += 1;
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        }
+        n
+    });
+    (addr, h)
+}
+
+/// Given heartbeats with the autopilot's system id from another address before the autopilot
+/// speaks, when the simulator then starts, then the app does not fly: it ends the handshake
+/// with a reason naming both addresses and the params key that fixes it, and the simulated PX4
+/// is never armed.
+#[test]
+fn given_two_addresses_claiming_the_autopilot_before_the_handshake_then_both_are_named_and_it_does_not_fly(
+) {
+    let _g = one_at_a_time();
+    let dir = tmp_dir("claimants");
+    let params = params_for("static", &dir);
+    let app_port = free_udp_port();
+    let log = dir.join("claimants.mcap");
+    let app = start_fly(
+        &params,
+        app_port,
+        "none",
+        &log,
+        30.0,
+        &dir.join("fly.stderr"),
+    );
+    let stop = Arc::new(AtomicBool::new(false));
+    let (impostor, sender) = impostor_heartbeats(app_port, stop.clone());
+    // The impostor speaks first (the app binds its port at once; a second is ample).
+    std::thread::sleep(Duration::from_secs(1));
+    let sim = Sim::start("static", 0, app_port, None);
+    let (st, report) = finish_fly(app, Duration::from_secs(30));
+    stop.store(true, Ordering::Relaxed);
+    let sent = sender.join().expect("impostor");
+    assert!(sent > 3, "impostor sent {sent}");
+    assert_clean_exit(st, "dynland fly");
+    assert_eq!(end_kind(&report), "handshake_failed", "report: {report}");
+    let reason = report["end"]["reason"].as_str().unwrap_or_default();
+    assert!(
+        reason.contains(&impostor.to_string()) && reason.contains("two addresses claim"),
+        "the impostor {impostor} is named: {reason}"
+    );
+    assert!(reason.contains("app.autopilot_peer"), "the fix: {reason}");
+    // Both addresses: the impostor's and the simulator's (another 127.0.0.1 port).
+    assert_eq!(reason.matches("127.0.0.1:").count(), 2, "{reason}");
+    assert_log_complete_or_short(&log);
+    assert!(
+        events(&log).iter().any(|(k, _)| k == "source_conflict"),
+        "no source_conflict event"
+    );
+    // PX4 was never armed.
+    let mut sim_events = vec![];
+    while let Ok(l) = sim.events.recv_timeout(Duration::from_millis(500)) {
+        sim_events.push(l);
+    }
+    assert!(
+        !sim_events.iter().any(|l| l.contains("\"armed\"")),
+        "{sim_events:?}"
+    );
+    eprintln!("claimants: {reason}");
+}
+
+/// A log that was finished (footer written), however few messages it has.
+fn assert_log_complete_or_short(path: &Path) {
+    let bytes = std::fs::read(path).expect("read log");
+    assert!(
+        bytes.ends_with(b"\x89MCAP0\r\n"),
+        "{}: log not finished",
+        path.display()
+    );
+}
+
+/// Given a flight with the simulator's GCS link on, when a third socket repeats the vehicle's
+/// own LOCAL_POSITION_NED (read on the GCS link) 3 m higher, with the autopilot's system id,
+/// at 100 Hz from the arming on, then the app does not fly on it (every one counted as
+/// spoofed) and it lands. Before the pinned sources the vehicle flew into the ground.
+#[test]
+fn given_a_state_spoof_from_another_address_when_flying_then_ignored_and_it_lands() {
+    let _g = one_at_a_time();
+    let mut misses = Vec::new();
+    for seed in LANDING_SEEDS {
+        let gcs = UdpSocket::bind("127.0.0.1:0").expect("gcs socket");
+        gcs.set_read_timeout(Some(Duration::from_millis(5)))
+            .expect("timeout");
+        let gcs_port = gcs.local_addr().expect("gcs addr").port();
+        let CameraFlight {
+            sim,
+            app,
+            log,
+            app_port,
+        } = CameraFlight::start(
+            &format!("statespoof-{seed}"),
+            "statespoof",
+            "static",
+            seed,
+            &["--gcs-local-port", "0", "--gcs-port", &gcs_port.to_string()],
+            40.0,
+        );
+        sim.wait_event("\"armed\"", Duration::from_secs(20));
+        let stop = Arc::new(AtomicBool::new(false));
+        let stop2 = stop.clone();
+        let spoofer = std::thread::spawn(move || {
+            let s = UdpSocket::bind("127.0.0.1:0").expect("spoofer socket");
+            let (mut rx, mut msgs, mut counters) = (vec![0u8; 2048], vec![], Default::default());
+            let mut frame = vec![];
+            let mut last: Option<(c::LOCAL_POSITION_NED_DATA, Instant)> = None;
+            let (mut n, mut next) = (0u64, Instant::now());
+            while !stop2.load(Ordering::Relaxed) {
+                if let Ok((len, _)) = gcs.recv_from(&mut rx) {
+                    msgs.clear();
+                    link::parse_datagram(&rx[..len], &mut msgs, &mut counters);
+                    for (h, m) in &msgs {
+                        if let (1, MavMessage::LOCAL_POSITION_NED(p)) = (h.system_id, m) {
+                            last = Some((p.clone(), Instant::now()));
+                        }
+                    }
+                }
+                if let (Some((p, at)), true) = (last.as_ref(), Instant::now() >= next) {
+                    next += Duration::from_millis(10);
+                    let mut q = p.clone();
+                    q.time_boot_ms = p.time_boot_ms + at.elapsed().as_millis() as u32;
+                    q.z = p.z - 3.0;
+                    let m = MavMessage::LOCAL_POSITION_NED(q);
+                    encode_as_autopilot(&mut frame, n as u8, &m);
+                    if s.send_to(&frame, ("127.0.0.1", app_port)).is_ok() {
+                        n += 1;
+                    }
+                }
+            }
+            n
+        });
+        let (st, report) = finish_fly(app, Duration::from_secs(70));
+        stop.store(true, Ordering::Relaxed);
+        let sent = spoofer.join().expect("spoofer");
+        let outcome = sim.outcome(Duration::from_secs(20));
+        assert_clean_exit(st, "dynland fly");
+        let spoofed = report["link"]["spoofed"].as_u64().expect("spoofed");
+        eprintln!("statespoof seed {seed}: sent {sent}, spoofed {spoofed}, {outcome}");
+        assert!(sent > 200, "the spoof ran too short: {sent}");
+        assert!(
+            spoofed <= sent && spoofed * 10 >= sent * 9,
+            "sent {sent}, spoofed {spoofed}: {report}"
+        );
+        assert_ne!(
+            outcome["crash_reason"], "Ground",
+            "flew into the ground: {outcome}"
+        );
+        if outcome["outcome"] == "landed" {
+            assert_eq!(end_kind(&report), "landed", "report: {report}");
+            assert_log_complete(&log);
+            return;
+        }
+        misses.push(format!("seed {seed}: {outcome}"));
+    }
+    panic!("no landing on seeds {LANDING_SEEDS:?}: {misses:?}");
 }

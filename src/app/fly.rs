@@ -16,6 +16,7 @@ use crate::log::records::Record;
 use crate::log::{FlightLog, LogError};
 use crate::node::link::{classify, LinkCounters, MavEncoder, Sender};
 use crate::node::mission::MissionEnd;
+use crate::node::pins::{PeerSpec, PinVerdict, SourcePins};
 use crate::node::{CompanionNode, NodeLimits, NodeOutput, NodeStatus, StopRequest, TimeBase};
 use crate::params::{ControllerVariant, Params};
 use crate::vision::worker::{VisionEvent, VisionWorker};
@@ -143,6 +144,16 @@ struct Shell {
     shared_clock: Arc<[AtomicU64; 2]>,
     ap_sysid: u8,
     gv_sysid: u8,
+    /// The pinned sources of the autopilot's link and of the ground vehicle's own link.
+    ap_pins: SourcePins,
+    gv_pins: SourcePins,
+}
+
+/// Which link messages came on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum LinkSide {
+    Autopilot,
+    GroundVehicle,
 }
 
 impl Shell {
@@ -150,10 +161,13 @@ impl Shell {
         self.t0.elapsed().as_secs_f64()
     }
 
-    /// Messages received on a link; the autopilot link learns its peer from the autopilot's
-    /// first message (udpin).
+    /// Messages received on a link from `from` (None: serial); each is checked against the
+    /// link's pinned sources first (spoofed ones are counted, logged now and then, and dropped;
+    /// a second claimant of the autopilot before the handshake ends it with a clear reason). The
+    /// autopilot link learns its peer from the autopilot's first message (udpin).
     fn receive(
         &mut self,
+        side: LinkSide,
         link: Option<&mut Link>,
         from: Option<std::net::SocketAddr>,
         msgs: &mut Vec<(MavHeader, MavMessage)>,
@@ -161,11 +175,29 @@ impl Shell {
         let local = self.local_s();
         let mut link = link;
         for (h, m) in msgs.drain(..) {
-            if let (Some(l), Some(addr), Sender::Autopilot) = (
-                link.as_deref_mut(),
-                from,
-                classify(&h, self.ap_sysid, self.gv_sysid),
-            ) {
+            let sender = classify(&h, self.ap_sysid, self.gv_sysid);
+            let before_handshake = self.node.before_handshake();
+            let pins = match side {
+                LinkSide::Autopilot => &mut self.ap_pins,
+                LinkSide::GroundVehicle => &mut self.gv_pins,
+            };
+            match pins.check(local, sender, from, before_handshake) {
+                PinVerdict::Accept => {}
+                PinVerdict::Spoofed { log } => {
+                    self.counters.spoofed += 1;
+                    if let Some(line) = log {
+                        let t = self.node.autopilot_time_s(local).unwrap_or(0.0);
+                        self.out.records.push((t, event("spoofed", line)));
+                    }
+                    continue;
+                }
+                PinVerdict::Conflict { message, .. } => {
+                    self.counters.spoofed += 1;
+                    self.node.refuse_flight(local, message, &mut self.out);
+                    continue;
+                }
+            }
+            if let (Some(l), Some(addr), Sender::Autopilot) = (link.as_deref_mut(), from, sender) {
                 if l.peer().is_none() {
                     l.set_peer(addr);
                 }
@@ -279,6 +311,47 @@ async fn open_link(which: &'static str, url: &str) -> Result<Link, AppError> {
         .map_err(|e: LinkError| err(e.to_string()))
 }
 
+/// The pinned sources of the autopilot's link and of the ground vehicle's own link (when it
+/// has one): the addresses the params name, else on a `udpout:` link the link's peer for the
+/// autopilot, else learned from the first message.
+fn pins_for(
+    params: &Params,
+    ap_url: &LinkUrl,
+    gv_url: Option<&LinkUrl>,
+) -> Result<(SourcePins, SourcePins), AppError> {
+    let a = &params.app;
+    let spec = |which: &'static str, key: &str, text: &str| {
+        PeerSpec::parse(text).map_err(|e| AppError::Link {
+            which,
+            url: key.to_string(),
+            message: e.to_string(),
+        })
+    };
+    let udpout = |url: Option<&LinkUrl>| match url {
+        Some(LinkUrl::UdpOut(addr)) => Some(PeerSpec::Addr(*addr)),
+        _ => None,
+    };
+    let ap_named = spec("autopilot", "app.autopilot_peer", &a.autopilot_peer)?;
+    let gv_named = spec(
+        "ground vehicle",
+        "app.ground_vehicle_peer",
+        &a.ground_vehicle_peer,
+    )?;
+    let ap_pins = SourcePins::new(
+        a.autopilot_sysid,
+        ap_named.or(udpout(Some(ap_url))),
+        a.ground_vehicle_sysid,
+        if gv_url.is_some() { None } else { gv_named },
+    );
+    let gv_pins = SourcePins::new(
+        a.autopilot_sysid,
+        None,
+        a.ground_vehicle_sysid,
+        gv_named.or(udpout(gv_url)),
+    );
+    Ok((ap_pins, gv_pins))
+}
+
 /// Receives on an optional link (a link that is not there never yields).
 async fn recv_on(
     link: Option<&mut Link>,
@@ -334,6 +407,7 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
         )
     };
     let log = FlightLog::create(&opts.log_path)?;
+    let (ap_pins, gv_pins) = pins_for(&params, autopilot.url(), ground.as_ref().map(Link::url))?;
     let mut sh = Shell {
         node,
         out: NodeOutput::default(),
@@ -345,6 +419,8 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
         shared_clock,
         ap_sysid: params.app.autopilot_sysid,
         gv_sysid: params.app.ground_vehicle_sysid,
+        ap_pins,
+        gv_pins,
     };
     let period = Duration::from_secs_f64(1.0 / params.control.rate_hz);
     let mut tick = tokio::time::interval(period);
@@ -358,20 +434,20 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
         tokio::select! {
             r = autopilot.recv(&mut msgs, &mut sh.counters) => {
                 if let Ok(from) = r {
-                    sh.receive(Some(&mut autopilot), from, &mut msgs);
+                    sh.receive(LinkSide::Autopilot, Some(&mut autopilot), from, &mut msgs);
                 } else {
                     msgs.clear();
                 }
             }
             r = recv_on(ground.as_mut(), &mut gv_msgs, &mut gv_counters) => {
-                if r.is_ok() {
+                if let Ok(from) = r {
                     // The ground vehicle's own link carries only the ground vehicle: anything
                     // else on it is counted as foreign and dropped.
                     let gv = sh.gv_sysid;
                     let before = gv_msgs.len();
                     gv_msgs.retain(|(h, _)| h.system_id == u32::from(gv));
                     gv_counters.foreign += (before - gv_msgs.len()) as u64;
-                    sh.receive(None, None, &mut gv_msgs);
+                    sh.receive(LinkSide::GroundVehicle, None, from, &mut gv_msgs);
                 } else {
                     gv_msgs.clear();
                 }

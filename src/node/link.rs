@@ -24,6 +24,9 @@ pub struct LinkCounters {
     pub garbage_datagrams: u64,
     /// Messages from a system id that is neither the autopilot nor the ground vehicle.
     pub foreign: u64,
+    /// Messages with the autopilot's or the ground vehicle's system id from an address other
+    /// than its pinned one ([`super::pins`]): ignored.
+    pub spoofed: u64,
     /// Messages sent.
     pub sent: u64,
     /// Send errors.

@@ -23,6 +23,7 @@ pub mod clock;
 pub mod handshake;
 pub mod link;
 pub mod mission;
+pub mod pins;
 pub mod rates;
 pub mod telemetry;
 
@@ -586,6 +587,27 @@ impl CompanionNode {
             (MissionPhase::HandingBack { .. }, StopRequest::TimeLimit(_)) => {}
             _ => self.mission.stop(),
         }
+    }
+
+    /// The shell refuses to fly at shell time `local_s` (e.g. two addresses claim the
+    /// autopilot): while the node still waits for the autopilot (before the handshake) the
+    /// mission ends as a failed handshake with `reason`, logged as a `source_conflict` event;
+    /// later this is a no-op (the shell drops the impostor's traffic instead). Returns whether
+    /// the mission was ended.
+    pub fn refuse_flight(&mut self, local_s: f64, reason: String, out: &mut NodeOutput) -> bool {
+        if !self.before_handshake() {
+            return false;
+        }
+        let now = self.ap_now(local_s);
+        self.event(now, "source_conflict", reason.clone(), out);
+        self.mission.stop();
+        self.status.end = Some(MissionEnd::HandshakeFailed { reason });
+        true
+    }
+
+    /// Whether the node still waits for the autopilot (nothing sent to arm it yet).
+    pub fn before_handshake(&self) -> bool {
+        self.mission.phase() == MissionPhase::WaitAutopilot
     }
 
     fn hand_back(&mut self, local_s: f64, reason: String, out: &mut NodeOutput) {
