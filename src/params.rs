@@ -466,6 +466,24 @@ pub struct AppParams {
     pub end_rest_s: f64,
     /// End's vision evidence: the newest tag measurement at most this old, s.
     pub end_vision_max_age_s: f64,
+    /// Plausible state ([`crate::node::plausibility`]): a position more than
+    /// `0.5 a dt² + state_gate_pos_margin_m` from the previous one carried with its velocity
+    /// is a jump; this is `a`, above what the vehicle can do, m/s².
+    pub state_gate_accel_mps2: f64,
+    /// Plausible state: the position margin (above the estimator's noise), m.
+    pub state_gate_pos_margin_m: f64,
+    /// Plausible state: a velocity change beyond `a dt` plus this is a jump, m/s.
+    pub state_gate_vel_margin_mps: f64,
+    /// Plausible state: an attitude turned faster than this is a jump (file key
+    /// `state_gate_max_rate_dps`), rad/s.
+    #[serde(rename = "state_gate_max_rate_dps", deserialize_with = "deg_to_rad")]
+    pub state_gate_max_rate_radps: f64,
+    /// Plausible state: the attitude margin (file key `state_gate_att_margin_deg`), rad.
+    #[serde(rename = "state_gate_att_margin_deg", deserialize_with = "deg_to_rad")]
+    pub state_gate_att_margin_rad: f64,
+    /// Plausible state: a jump whose samples agree with one another this long is the
+    /// estimator's reset: taken before the flight (in flight the stale failsafe hands back), s.
+    pub state_gate_persist_s: f64,
 }
 
 /// The quadrotor's front camera: frame source, intrinsics, distortion and mount (paper II-E).
@@ -1246,6 +1264,48 @@ impl Params {
         pos("app.end_rest_max_speed_mps", a.end_rest_max_speed_mps, 2.0)?;
         nonneg("app.end_rest_s", a.end_rest_s, 5.0)?;
         pos("app.end_vision_max_age_s", a.end_vision_max_age_s, 5.0)?;
+        check_range(
+            "app.state_gate_accel_mps2",
+            a.state_gate_accel_mps2,
+            5.0,
+            200.0,
+            false,
+        )?;
+        check_range(
+            "app.state_gate_pos_margin_m",
+            a.state_gate_pos_margin_m,
+            0.05,
+            10.0,
+            false,
+        )?;
+        check_range(
+            "app.state_gate_vel_margin_mps",
+            a.state_gate_vel_margin_mps,
+            0.1,
+            20.0,
+            false,
+        )?;
+        check_range(
+            "app.state_gate_max_rate_dps",
+            a.state_gate_max_rate_radps.to_degrees(),
+            90.0,
+            3600.0,
+            false,
+        )?;
+        check_range(
+            "app.state_gate_att_margin_deg",
+            a.state_gate_att_margin_rad.to_degrees(),
+            1.0,
+            90.0,
+            false,
+        )?;
+        check_range(
+            "app.state_gate_persist_s",
+            a.state_gate_persist_s,
+            0.05,
+            10.0,
+            false,
+        )?;
         if a.end_settle_s + a.end_rest_s >= a.disarm_timeout_s {
             return Err(invalid(
                 "app.disarm_timeout_s",

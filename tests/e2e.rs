@@ -1247,3 +1247,100 @@ fn given_a_state_spoof_from_another_address_when_flying_then_ignored_and_it_land
     }
     panic!("no landing on seeds {LANDING_SEEDS:?}: {misses:?}");
 }
+
+/// The largest jump between consecutive vehicle records (LOCAL_POSITION_NED taken) in a log:
+/// the distance of each position from the previous one carried with its velocity, m.
+fn largest_vehicle_step_m(log: &Path) -> f64 {
+    let recs = dynland::log::read_topic::<Value>(log, "/vehicle/state").expect("read vehicle");
+    assert!(recs.len() > 50, "{} vehicle records", recs.len());
+    let get = |v: &Value, key: &str| -> [f64; 3] {
+        [0, 1, 2].map(|i| v[key][i].as_f64().expect("vector"))
+    };
+    recs.windows(2)
+        .map(|w| {
+            let dt = w[1].0 - w[0].0;
+            let (a, va, b) = (
+                get(&w[0].1, "p_ned_m"),
+                get(&w[0].1, "v_ned_mps"),
+                get(&w[1].1, "p_ned_m"),
+            );
+            (0..3)
+                .map(|i| (b[i] - a[i] - va[i] * dt).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .fold(0.0, f64::max)
+}
+
+/// Given the autopilot itself (its pinned address) reporting the vehicle 3 m higher for 0.2 s in
+/// flight (a glitch of its estimate: `dynland-sitl --position-glitch-at-s`), when the app flies
+/// the static scenario, then it does not fly on those positions (rejected, logged, the app's
+/// vehicle state never steps by more than 0.5 m) and it lands.
+#[test]
+fn given_a_position_glitch_from_the_autopilot_in_flight_then_not_flown_on_and_it_lands() {
+    let _g = one_at_a_time();
+    // The static flight arms at about 4 s and lands about 6 s later: the glitch is mid-flight.
+    let (report, log) = fly_and_land(
+        "glitch",
+        "static",
+        &["--no-gcs", "--position-glitch-at-s", "7.0"],
+        40.0,
+    );
+    let rejected = report["state_gate"]["rejected_positions"]
+        .as_u64()
+        .expect("rejected_positions");
+    // 0.2 s of the 50 Hz stream the app asks for.
+    assert!(
+        (5..=12).contains(&rejected),
+        "rejected {rejected}: {report}"
+    );
+    let step = largest_vehicle_step_m(&log);
+    assert!(step < 0.5, "the app's vehicle state stepped {step:.2} m");
+    assert!(
+        events(&log)
+            .iter()
+            .any(|(k, m)| k == "implausible_state" && m.contains("LOCAL_POSITION_NED")),
+        "no implausible_state event"
+    );
+}
+
+/// Given the autopilot's position stepping 3 m up in flight and staying there (an estimator
+/// reset the app cannot tell from an impostor: LOCAL_POSITION_NED has no reset counter), when
+/// the app flies, then it does not fly on it: the state goes stale and it hands the vehicle
+/// back to PX4 (which flies on its own estimate) within a second.
+#[test]
+fn given_a_persistent_position_jump_in_flight_then_the_app_hands_back() {
+    let _g = one_at_a_time();
+    let CameraFlight { sim, app, log, .. } = CameraFlight::start(
+        "jump",
+        "jump",
+        "static",
+        0,
+        &[
+            "--no-gcs",
+            "--position-glitch-at-s",
+            "7.0",
+            "--position-glitch-s",
+            "1000",
+        ],
+        40.0,
+    );
+    let (st, report) = finish_fly(app, Duration::from_secs(60));
+    drop(sim);
+    assert_clean_exit(st, "dynland fly");
+    assert_eq!(end_kind(&report), "handed_back", "report: {report}");
+    let reason = report["end"]["reason"].as_str().unwrap_or_default();
+    assert!(reason.contains("vehicle state stale"), "reason: {reason}");
+    assert_eq!(report["state_gate"]["reanchors"], 0, "{report}");
+    assert!(largest_vehicle_step_m(&log) < 0.5);
+    let ev = events(&log);
+    let jump = ev
+        .iter()
+        .position(|(k, _)| k == "implausible_state")
+        .expect("implausible_state event");
+    let failsafe = ev
+        .iter()
+        .position(|(k, _)| k == "failsafe")
+        .expect("failsafe event");
+    assert!(jump < failsafe, "{ev:?}");
+}

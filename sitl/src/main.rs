@@ -17,6 +17,7 @@ use clap::{Parser, ValueEnum};
 use dynland_sitl::link::{LinkError, UdpLink};
 use dynland_sitl::px4::{OffboardLossAction, Px4Config, Px4Event, RoverConfig};
 use dynland_sitl::{Outcome, Scenario, StepOutput, StepperConfig, World, WorldStepper};
+use mavlink::dialects::common::MavMessage;
 use serde_json::json;
 
 /// Where the ground vehicle's MAVLink goes.
@@ -114,6 +115,18 @@ struct Cli {
     /// timed out) before the process exits.
     #[arg(long, default_value_t = 1.0)]
     linger_s: f64,
+    /// Emulates an autopilot whose position estimate jumps (a glitch, or an estimator reset
+    /// without a counter): from this simulated time on, the LOCAL_POSITION_NED sent on the
+    /// offboard link says the vehicle is `--position-glitch-up-m` higher, for
+    /// `--position-glitch-s` (the world, the GCS link and the PX4 emulation are unchanged).
+    #[arg(long)]
+    position_glitch_at_s: Option<f64>,
+    /// Height added by the glitch, m.
+    #[arg(long, default_value_t = 3.0)]
+    position_glitch_up_m: f64,
+    /// Duration of the glitch, simulated s.
+    #[arg(long, default_value_t = 0.2)]
+    position_glitch_s: f64,
     /// Rate of the shell's loop (autopilot tick; the physics substeps at the scenario's rate
     /// inside each step), Hz.
     #[arg(long, default_value_t = 500.0)]
@@ -313,8 +326,18 @@ fn run(cli: &Cli) -> Result<ExitCode, RunError> {
                 log_event(ev);
             }
         }
+        let glitch = cli
+            .position_glitch_at_s
+            .is_some_and(|t0| now >= t0 && now < t0 + cli.position_glitch_s);
         for (oh, om) in &step.autopilot {
-            offboard.send(*oh, om)?;
+            match om {
+                MavMessage::LOCAL_POSITION_NED(p) if glitch => {
+                    let mut p = p.clone();
+                    p.z -= cli.position_glitch_up_m as f32;
+                    offboard.send(*oh, &MavMessage::LOCAL_POSITION_NED(p))?;
+                }
+                _ => offboard.send(*oh, om)?,
+            }
             if let Some(g) = gcs.as_mut() {
                 g.send(*oh, om)?;
             }

@@ -24,6 +24,7 @@ pub mod handshake;
 pub mod link;
 pub mod mission;
 pub mod pins;
+pub mod plausibility;
 pub mod rates;
 pub mod telemetry;
 
@@ -49,6 +50,7 @@ use mission::{
     MissionEnd, MissionPhase, MissionSetpoint,
 };
 use nalgebra::{UnitQuaternion, Vector3};
+use plausibility::{GateStatus, GateVerdict, StateGate};
 use rates::RateMonitor;
 use serde::Serialize;
 
@@ -190,6 +192,8 @@ pub struct NodeStatus {
     /// The platform estimate of the last flight tick.
     #[serde(skip)]
     pub last_platform: Option<PlatformEstimate>,
+    /// The plausible-state gate's counters (jumps not flown on, resets taken).
+    pub state_gate: GateStatus,
 }
 
 /// The companion node (module docs).
@@ -222,6 +226,8 @@ pub struct CompanionNode {
     vision_height: Option<(f64, f64)>,
     /// The deck height measured from the tag was logged.
     deck_said: bool,
+    /// The plausible-state gate on the autopilot's position and attitude.
+    gate: StateGate,
 }
 
 /// PX4's hover thrust parameter.
@@ -278,6 +284,7 @@ impl CompanionNode {
             rates: RateMonitor::new(&params.app),
             vision_height: None,
             deck_said: false,
+            gate: StateGate::new(&params.app),
             params: params.clone(),
         })
     }
@@ -305,6 +312,7 @@ impl CompanionNode {
         self.rates.reset();
         self.vision_height = None;
         self.deck_said = false;
+        self.gate.reset();
     }
 
     /// Autopilot time at shell time `local_s` (None before the first stamped message on an
@@ -415,6 +423,9 @@ impl CompanionNode {
             }
             return;
         }
+        if !self.plausible(local_s, msg, out) {
+            return;
+        }
         let Some(ev) = self.ap.on_message(local_s, msg) else {
             return;
         };
@@ -479,6 +490,58 @@ impl CompanionNode {
         let now = self.ap_now(local_s);
         if let Some(end) = self.mission.on_autopilot_event(now, &ev, &self.ap) {
             self.status.end = Some(end);
+        }
+    }
+
+    /// The plausible-state gate on a position or attitude (other messages pass): whether to
+    /// take it; logs the first rejection of a run and a reset taken.
+    fn plausible(&mut self, local_s: f64, msg: &MavMessage, out: &mut NodeOutput) -> bool {
+        let pre = self.before_flight();
+        let (what, unit, verdict) = match msg {
+            MavMessage::LOCAL_POSITION_NED(p) => (
+                "LOCAL_POSITION_NED",
+                "m",
+                self.gate.check_position(&self.ap.vehicle, p, pre),
+            ),
+            MavMessage::ATTITUDE_QUATERNION(a) => (
+                "ATTITUDE_QUATERNION",
+                "rad",
+                self.gate.check_attitude(&self.ap.vehicle, a, pre),
+            ),
+            _ => return true,
+        };
+        self.status.state_gate = self.gate.status();
+        let now = self.ap_now(local_s);
+        match verdict {
+            GateVerdict::Accept => true,
+            GateVerdict::Reanchor { jump } => {
+                let text = format!(
+                    "{what} jumped {jump:.2} {unit} and stayed there for {} s before the flight: \
+                     taken as the autopilot's estimator reset",
+                    self.params.app.state_gate_persist_s
+                );
+                self.event(now, "state_reset", text, out);
+                true
+            }
+            GateVerdict::Reject {
+                error,
+                bound,
+                first,
+            } => {
+                if first {
+                    let text = format!(
+                        "{what} jumped {error:.2} {unit} from the previous state (at most \
+                         {bound:.2} {unit} plausible): not flown on{}",
+                        if pre {
+                            ""
+                        } else {
+                            "; if it persists the state goes stale and the app hands back"
+                        }
+                    );
+                    self.event(now, "implausible_state", text, out);
+                }
+                false
+            }
         }
     }
 
@@ -603,6 +666,14 @@ impl CompanionNode {
         self.mission.stop();
         self.status.end = Some(MissionEnd::HandshakeFailed { reason });
         true
+    }
+
+    /// Whether the flight has not started (waiting for the autopilot or in the handshake).
+    pub fn before_flight(&self) -> bool {
+        matches!(
+            self.mission.phase(),
+            MissionPhase::WaitAutopilot | MissionPhase::Handshake
+        )
     }
 
     /// Whether the node still waits for the autopilot (nothing sent to arm it yet).
