@@ -521,6 +521,11 @@ pub struct CameraParams {
     pub frame_period_s: f64,
     /// Live sources (`v4l2:`, `gst:`): exposure time = arrival time minus this latency, s.
     pub capture_latency_s: f64,
+    /// Live sources (`sitl:`, `v4l2:`, `gst:`) not there or dropped are opened again after
+    /// this wait, doubling per failed attempt, s.
+    pub reopen_backoff_min_s: f64,
+    /// The longest wait between two attempts to open a live source, s.
+    pub reopen_backoff_max_s: f64,
 }
 
 /// Which OpenCV PnP solver gives the bundle pose.
@@ -1361,6 +1366,20 @@ impl Params {
         pos("camera.stall_timeout_s", c.stall_timeout_s, 60.0)?;
         pos("camera.frame_period_s", c.frame_period_s, 10.0)?;
         nonneg("camera.capture_latency_s", c.capture_latency_s, 1.0)?;
+        check_range(
+            "camera.reopen_backoff_min_s",
+            c.reopen_backoff_min_s,
+            0.01,
+            60.0,
+            false,
+        )?;
+        check_range(
+            "camera.reopen_backoff_max_s",
+            c.reopen_backoff_max_s,
+            c.reopen_backoff_min_s,
+            600.0,
+            false,
+        )?;
 
         let v = &self.vision;
         if v.family != "tag36h11" {

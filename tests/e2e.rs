@@ -1344,3 +1344,167 @@ fn given_a_persistent_position_jump_in_flight_then_the_app_hands_back() {
         .expect("failsafe event");
     assert!(jump < failsafe, "{ev:?}");
 }
+
+/// Given the autopilot's address named (`--autopilot-peer`, the simulator's fixed local port)
+/// and an impostor sending the autopilot's HEARTBEAT from the start, when the app is started
+/// before the simulator (its camera server not up yet either) and flies the static scenario,
+/// then the impostor is ignored (counted as spoofed), the app waits for its camera (saying so)
+/// and it lands.
+#[test]
+fn given_the_autopilot_peer_named_when_an_impostor_claims_its_id_then_ignored_and_it_lands() {
+    let _g = one_at_a_time();
+    let mut misses = Vec::new();
+    for seed in LANDING_SEEDS {
+        let dir = tmp_dir(&format!("peer-{seed}"));
+        let params = params_for("static", &dir);
+        let (app_port, sim_port, cam_port) = (free_udp_port(), free_udp_port(), free_tcp_port());
+        let log = dir.join("peer.mcap");
+        let stop = Arc::new(AtomicBool::new(false));
+        let app = start_fly_with(
+            &params,
+            app_port,
+            &format!("sitl:127.0.0.1:{cam_port}"),
+            &log,
+            40.0,
+            &dir.join("fly.stderr"),
+            &["--autopilot-peer", &format!("127.0.0.1:{sim_port}")],
+        );
+        let (_, sender) = impostor_heartbeats(app_port, stop.clone());
+        std::thread::sleep(Duration::from_millis(500));
+        let sim = Sim::start_with(
+            "static",
+            seed,
+            app_port,
+            Some(cam_port),
+            &["--no-gcs", "--offboard-local-port", &sim_port.to_string()],
+        );
+        let (st, report) = finish_fly(app, Duration::from_secs(70));
+        stop.store(true, Ordering::Relaxed);
+        let sent = sender.join().expect("impostor");
+        let outcome = sim.outcome(Duration::from_secs(20));
+        assert_clean_exit(st, "dynland fly");
+        let spoofed = report["link"]["spoofed"].as_u64().expect("spoofed");
+        // Every impostor heartbeat that was read is spoofed (the last few after the app's exit
+        // are not read).
+        assert!(
+            spoofed <= sent && spoofed + 10 >= sent && spoofed > 10,
+            "impostor sent {sent}, spoofed {spoofed}: {report}"
+        );
+        if outcome["outcome"] == "landed" {
+            assert_eq!(end_kind(&report), "landed", "report: {report}");
+            assert_log_complete(&log);
+            let ev = events(&log);
+            assert!(ev.iter().any(|(k, _)| k == "spoofed"));
+            assert!(
+                ev.iter()
+                    .any(|(k, m)| k == "camera" && m.contains("not available")),
+                "it said it waits for the camera: {ev:?}"
+            );
+            assert!(ev.iter().any(|(k, _)| k == "camera_open"), "{ev:?}");
+            return;
+        }
+        misses.push(format!("seed {seed}: {outcome}"));
+    }
+    panic!("no landing on seeds {LANDING_SEEDS:?}: {misses:?}");
+}
+
+/// A DLF1 proxy between the simulator's camera and the app that drops the app's connection
+/// after `frames` frames, then accepts its next connection (waited for at most 30 s) and
+/// forwards every frame until the simulator's stream ends; returns the connections accepted.
+fn dropping_camera_proxy(
+    listener: TcpListener,
+    sim_port: u16,
+    frames: usize,
+) -> std::thread::JoinHandle<usize> {
+    std::thread::spawn(move || {
+        let mut sim = TcpStream::connect(("127.0.0.1", sim_port)).expect("sim camera");
+        let (mut header, mut payload) = ([0u8; 32], vec![]);
+        let mut accepted = 0;
+        // The second connection is waited for at most 30 s (an app that never reopens).
+        listener.set_nonblocking(true).expect("nonblocking");
+        for limit in [Some(frames), None] {
+            let t0 = Instant::now();
+            let mut app = loop {
+                match listener.accept() {
+                    Ok((a, _)) => break a,
+                    Err(_) if t0.elapsed() < Duration::from_secs(30) => {
+                        std::thread::sleep(Duration::from_millis(20))
+                    }
+                    Err(_) => return accepted,
+                }
+            };
+            app.set_nonblocking(false).expect("blocking");
+            accepted += 1;
+            let mut n = 0;
+            while limit.is_none_or(|l| n < l) {
+                if sim.read_exact(&mut header).is_err() {
+                    return accepted;
+                }
+                let len = u32::from_le_bytes([header[28], header[29], header[30], header[31]]);
+                payload.resize(len as usize, 0);
+                if sim.read_exact(&mut payload).is_err() {
+                    return accepted;
+                }
+                if app
+                    .write_all(&header)
+                    .and_then(|_| app.write_all(&payload))
+                    .is_err()
+                {
+                    break;
+                }
+                n += 1;
+            }
+            let _ = app.shutdown(std::net::Shutdown::Both);
+        }
+        accepted
+    })
+}
+
+/// Given a camera stream that drops 2 s after it started (during the take-off, before the
+/// first detection), when the app flies the static scenario, then it reports the end, opens the
+/// stream again (with its backoff) and lands on the frames of the new connection.
+#[test]
+fn given_a_camera_stream_that_drops_then_the_app_reopens_it_and_lands() {
+    let _g = one_at_a_time();
+    let mut misses = Vec::new();
+    for seed in LANDING_SEEDS {
+        let dir = tmp_dir(&format!("reopen-{seed}"));
+        let params = params_for("static", &dir);
+        let (app_port, cam_port) = (free_udp_port(), free_tcp_port());
+        let sim = Sim::start("static", seed, app_port, Some(cam_port));
+        let listener = TcpListener::bind("127.0.0.1:0").expect("proxy");
+        let proxy_port = listener.local_addr().expect("addr").port();
+        let proxy = dropping_camera_proxy(listener, cam_port, 60);
+        let log = dir.join("reopen.mcap");
+        let app = start_fly(
+            &params,
+            app_port,
+            &format!("sitl:127.0.0.1:{proxy_port}"),
+            &log,
+            40.0,
+            &dir.join("fly.stderr"),
+        );
+        let (st, report) = finish_fly(app, Duration::from_secs(70));
+        let outcome = sim.outcome(Duration::from_secs(20));
+        let accepted = proxy.join().expect("proxy");
+        assert_clean_exit(st, "dynland fly");
+        assert_eq!(accepted, 2, "the app connected again");
+        let ev = events(&log);
+        assert!(
+            ev.iter().any(|(k, m)| k == "camera" && m.contains("ended")),
+            "{ev:?}"
+        );
+        assert!(
+            ev.iter()
+                .any(|(k, m)| k == "camera_open" && m.contains("open again")),
+            "{ev:?}"
+        );
+        if outcome["outcome"] == "landed" {
+            assert_eq!(end_kind(&report), "landed", "report: {report}");
+            assert_log_complete(&log);
+            return;
+        }
+        misses.push(format!("seed {seed}: {outcome}"));
+    }
+    panic!("no landing on seeds {LANDING_SEEDS:?}: {misses:?}");
+}

@@ -228,6 +228,9 @@ impl Shell {
                     .out
                     .records
                     .push((t, event("camera", format!("camera source: {e}")))),
+                VisionEvent::SourceNotice(text) => {
+                    self.out.records.push((t, event("camera_open", text)))
+                }
                 VisionEvent::Stalled { t_s } => self.out.records.push((
                     t,
                     event("camera_stalled", format!("no camera frame at {t_s:.2} s")),
@@ -393,12 +396,13 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
             let r = f64::from_bits(model[1].load(Ordering::Relaxed));
             r * (t0.elapsed().as_secs_f64() - o)
         });
-        let source = crate::vision::source::open(&params.camera, clock.clone()).map_err(|e| {
-            AppError::Camera {
-                source_url: params.camera.source.clone(),
-                message: e.to_string(),
-            }
-        })?;
+        let source =
+            crate::vision::source::open_live(&params.camera, clock.clone()).map_err(|e| {
+                AppError::Camera {
+                    source_url: params.camera.source.clone(),
+                    message: e.to_string(),
+                }
+            })?;
         Some(
             VisionWorker::spawn(&params, source, clock).map_err(|e| AppError::Camera {
                 source_url: params.camera.source.clone(),

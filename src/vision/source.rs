@@ -111,6 +111,22 @@ pub enum SourceError {
         /// The error.
         reason: String,
     },
+    /// A live source is not there (yet, or again): opened again after `retry_in_s`.
+    #[error(
+        "camera source `{url}`: not available ({reason}); trying again in {retry_in_s:.1} s \
+         (attempt {attempt}); until it is, the app follows the ground vehicle on GPS and does \
+         not land"
+    )]
+    Unavailable {
+        /// The URL.
+        url: String,
+        /// Why the last attempt failed.
+        reason: String,
+        /// Attempts so far.
+        attempt: u64,
+        /// Wait before the next attempt, s.
+        retry_in_s: f64,
+    },
 }
 
 /// A source of camera frames.
@@ -119,6 +135,185 @@ pub trait FrameSource: Send {
     fn next_frame(&mut self, frame: &mut Frame) -> Result<(), SourceError>;
     /// The source's URL.
     fn url(&self) -> &str;
+    /// Whether the source recovers from its errors by itself (a [`ReopeningSource`]): the
+    /// capture thread then keeps reading after any error.
+    fn recovers(&self) -> bool {
+        false
+    }
+    /// A line for the log since the last call (e.g. the source was opened again), if any.
+    fn take_notice(&mut self) -> Option<String> {
+        None
+    }
+}
+
+/// Opens the source named by `camera.source` the way [`open`] does, except that a live source
+/// (`sitl:`, `v4l2:`, `gst:`) is a [`ReopeningSource`]: opened at its first read, waited for
+/// while it is not there, and opened again when it drops. `file:` and `dir:` are opened at
+/// once (their end is the end). An unknown scheme is an error at once.
+pub fn open_live(camera: &CameraParams, clock: Clock) -> Result<Box<dyn FrameSource>, SourceError> {
+    let url = camera.source.as_str();
+    let live = ["sitl:", "v4l2:", "gst:"]
+        .iter()
+        .any(|scheme| url.starts_with(scheme));
+    if !live {
+        return open(camera, clock);
+    }
+    let cam = camera.clone();
+    Ok(Box::new(ReopeningSource::new(
+        url,
+        camera.reopen_backoff_min_s,
+        camera.reopen_backoff_max_s,
+        Box::new(move || open(&cam, clock.clone())),
+    )))
+}
+
+/// Opens a source (for [`ReopeningSource`]).
+pub type Opener = Box<dyn FnMut() -> Result<Box<dyn FrameSource>, SourceError> + Send>;
+
+/// A live source that is opened at its first read and opened again, with a doubling backoff
+/// (`camera.reopen_backoff_min_s` up to `camera.reopen_backoff_max_s`, back to the minimum
+/// once open), whenever it fails or ends; a stall (no frame within the timeout, the stream
+/// still open) is reported and the stream kept. Every failed attempt is one
+/// [`SourceError::Unavailable`]; a successful open after a failure or a drop is a notice
+/// ([`FrameSource::take_notice`]). Between attempts it sleeps at most the backoff (the
+/// worker's capture thread may be detached while it sleeps, as when blocked in a read).
+pub struct ReopeningSource {
+    url: String,
+    open: Opener,
+    inner: Option<Box<dyn FrameSource>>,
+    min_s: f64,
+    max_s: f64,
+    wait_s: f64,
+    /// Failed attempts since the source was last open.
+    failed: u64,
+    /// Whether an attempt was made since the source was last open (the first read's is not
+    /// waited for).
+    dropped: bool,
+    opens: u64,
+    notice: Option<String>,
+    sleep: Sleeper,
+}
+
+/// Sleeps for the given seconds (for [`ReopeningSource`]; tests record instead).
+pub type Sleeper = Box<dyn FnMut(f64) + Send>;
+
+impl std::fmt::Debug for ReopeningSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ReopeningSource")
+            .field("url", &self.url)
+            .field("open", &self.inner.is_some())
+            .field("failed", &self.failed)
+            .field("opens", &self.opens)
+            .finish()
+    }
+}
+
+impl ReopeningSource {
+    /// A source for `url` opened by `open`, backoff from `min_s` doubling up to `max_s`.
+    pub fn new(url: &str, min_s: f64, max_s: f64, open: Opener) -> Self {
+        Self {
+            url: url.to_string(),
+            open,
+            inner: None,
+            min_s,
+            max_s: max_s.max(min_s),
+            wait_s: min_s,
+            failed: 0,
+            dropped: false,
+            opens: 0,
+            notice: None,
+            sleep: Box::new(|s| std::thread::sleep(Duration::from_secs_f64(s))),
+        }
+    }
+
+    /// The same with another way to wait between attempts (tests).
+    pub fn with_sleeper(mut self, sleep: Sleeper) -> Self {
+        self.sleep = sleep;
+        self
+    }
+
+    /// Times the source was opened.
+    pub fn opens(&self) -> u64 {
+        self.opens
+    }
+
+    fn attempt(&mut self) -> Result<(), SourceError> {
+        if self.failed > 0 || self.dropped {
+            (self.sleep)(self.wait_s);
+        }
+        match (self.open)() {
+            Ok(s) => {
+                if self.failed > 0 || self.opens > 0 {
+                    self.notice = Some(format!(
+                        "camera source `{}`: open{} after {} failed attempt(s)",
+                        self.url,
+                        if self.opens > 0 { " again" } else { "" },
+                        self.failed
+                    ));
+                }
+                self.inner = Some(s);
+                self.opens += 1;
+                self.failed = 0;
+                self.dropped = false;
+                self.wait_s = self.min_s;
+                Ok(())
+            }
+            Err(e) => {
+                self.failed += 1;
+                self.dropped = true;
+                // The wait doubles from the second failed attempt on (the first one is
+                // retried after the minimum).
+                if self.failed > 1 {
+                    self.wait_s = (self.wait_s * 2.0).min(self.max_s);
+                }
+                let reason = match e {
+                    SourceError::Open { reason, .. } => reason,
+                    other => other.to_string(),
+                };
+                Err(SourceError::Unavailable {
+                    url: self.url.clone(),
+                    reason,
+                    attempt: self.failed,
+                    retry_in_s: self.wait_s,
+                })
+            }
+        }
+    }
+}
+
+impl FrameSource for ReopeningSource {
+    fn next_frame(&mut self, frame: &mut Frame) -> Result<(), SourceError> {
+        if self.inner.is_none() {
+            self.attempt()?;
+        }
+        let Some(inner) = self.inner.as_mut() else {
+            return Err(SourceError::Open {
+                url: self.url.clone(),
+                reason: "not open".into(),
+            });
+        };
+        match inner.next_frame(frame) {
+            Ok(()) => Ok(()),
+            Err(e @ SourceError::Stalled { .. }) => Err(e),
+            Err(e) => {
+                self.inner = None;
+                self.dropped = true;
+                Err(e)
+            }
+        }
+    }
+
+    fn url(&self) -> &str {
+        &self.url
+    }
+
+    fn recovers(&self) -> bool {
+        true
+    }
+
+    fn take_notice(&mut self) -> Option<String> {
+        self.notice.take()
+    }
 }
 
 /// Opens the source named by `camera.source`; `clock` dates the frames of live sources.
@@ -542,5 +737,81 @@ mod tests {
         let mut fmt = h;
         fmt[24] = 3;
         assert!(decode_header(&fmt).unwrap_err().contains("GRAY8"));
+    }
+
+    /// A fake live source: `frames` frames, then it ends.
+    struct Fake {
+        left: u32,
+    }
+
+    impl FrameSource for Fake {
+        fn next_frame(&mut self, frame: &mut Frame) -> Result<(), SourceError> {
+            if self.left == 0 {
+                return Err(SourceError::Ended {
+                    url: "fake".into(),
+                    frames: 2,
+                });
+            }
+            self.left -= 1;
+            frame.frame_id += 1;
+            Ok(())
+        }
+
+        fn url(&self) -> &str {
+            "fake"
+        }
+    }
+
+    #[test]
+    fn given_a_source_not_there_yet_then_dropping_then_it_is_waited_for_and_reopened_with_backoff()
+    {
+        // Given an opener refused 4 times, then a source of 2 frames, then a good one again
+        let mut calls = 0u32;
+        let opener: Opener = Box::new(move || {
+            calls += 1;
+            if calls <= 4 {
+                Err(SourceError::Open {
+                    url: "fake".into(),
+                    reason: "Connection refused".into(),
+                })
+            } else {
+                Ok(Box::new(Fake { left: 2 }) as Box<dyn FrameSource>)
+            }
+        });
+        // (the waits are recorded, not slept)
+        let slept = Arc::new(std::sync::Mutex::new(Vec::new()));
+        let rec = slept.clone();
+        let mut src =
+            ReopeningSource::new("sitl:fake", 0.5, 1.5, opener).with_sleeper(Box::new(move |s| {
+                rec.lock().unwrap_or_else(|p| p.into_inner()).push(s)
+            }));
+        let mut frame = Frame::new(1, 1);
+        // When read: four failed attempts, each an Unavailable naming the cause
+        for attempt in 1..=4 {
+            match src.next_frame(&mut frame) {
+                Err(SourceError::Unavailable {
+                    attempt: a, reason, ..
+                }) => assert_eq!((a, reason.as_str()), (attempt, "Connection refused")),
+                other => panic!("{other:?}"),
+            }
+        }
+        assert!(src.recovers() && src.take_notice().is_none());
+        // Then it opens, says so once, and delivers its frames
+        assert_eq!(src.next_frame(&mut frame), Ok(()));
+        let notice = src.take_notice().expect("notice");
+        assert!(notice.contains("after 4 failed attempt"), "{notice}");
+        assert_eq!(src.next_frame(&mut frame), Ok(()));
+        // When it ends, the end is reported and the next read opens it again
+        assert!(matches!(
+            src.next_frame(&mut frame),
+            Err(SourceError::Ended { .. })
+        ));
+        assert_eq!(src.next_frame(&mut frame), Ok(()));
+        assert!(src.take_notice().expect("notice").contains("open again"));
+        assert_eq!(src.opens(), 2);
+        // The first attempt was at once; then 0.5 s, doubling up to the 1.5 s maximum; after
+        // the drop, back to the minimum
+        let slept = slept.lock().unwrap_or_else(|p| p.into_inner()).clone();
+        assert_eq!(slept, vec![0.5, 1.0, 1.5, 1.5, 0.5]);
     }
 }

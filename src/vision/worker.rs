@@ -130,8 +130,11 @@ impl Mailbox {
 pub enum VisionEvent {
     /// A processed frame (with or without a measurement).
     Output(Box<VisionOutput>),
-    /// The source failed or ended (the capture thread stops unless it is a stall).
+    /// The source failed or ended (the capture thread stops unless it is a stall or the
+    /// source recovers by itself: [`FrameSource::recovers`]).
     Source(SourceError),
+    /// A line from the source for the log (e.g. it was opened again).
+    SourceNotice(String),
     /// No frame reached the detector for `camera.stall_timeout_s` (whatever the source does).
     Stalled {
         /// Time of the report, s (autopilot time).
@@ -272,11 +275,18 @@ impl VisionWorker {
                 .spawn(move || {
                     while !stop.load(Ordering::Relaxed) {
                         let mut f = mailbox.take_spare();
-                        match source.next_frame(&mut f) {
+                        let r = source.next_frame(&mut f);
+                        if let Some(notice) = source.take_notice() {
+                            if !send(&tx, VisionEvent::SourceNotice(notice), &counters) {
+                                break;
+                            }
+                        }
+                        match r {
                             Ok(()) => mailbox.post(f),
                             Err(e) => {
                                 mailbox.recycle(f);
-                                let go_on = matches!(e, SourceError::Stalled { .. })
+                                let go_on = source.recovers()
+                                    || matches!(e, SourceError::Stalled { .. })
                                     || (matches!(e, SourceError::BadFrame { .. })
                                         && source.url().starts_with("dir:"));
                                 if !send(&tx, VisionEvent::Source(e), &counters) || !go_on {
