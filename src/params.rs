@@ -474,13 +474,6 @@ pub struct AppParams {
     pub state_gate_pos_margin_m: f64,
     /// Plausible state: a velocity change beyond `a dt` plus this is a jump, m/s.
     pub state_gate_vel_margin_mps: f64,
-    /// Plausible state: an attitude turned faster than this is a jump (file key
-    /// `state_gate_max_rate_dps`), rad/s.
-    #[serde(rename = "state_gate_max_rate_dps", deserialize_with = "deg_to_rad")]
-    pub state_gate_max_rate_radps: f64,
-    /// Plausible state: the attitude margin (file key `state_gate_att_margin_deg`), rad.
-    #[serde(rename = "state_gate_att_margin_deg", deserialize_with = "deg_to_rad")]
-    pub state_gate_att_margin_rad: f64,
     /// Plausible state: a jump whose samples agree with one another this long is the
     /// estimator's reset: taken before the flight (in flight the stale failsafe hands back), s.
     pub state_gate_persist_s: f64,
@@ -1288,20 +1281,6 @@ impl Params {
             a.state_gate_vel_margin_mps,
             0.1,
             20.0,
-            false,
-        )?;
-        check_range(
-            "app.state_gate_max_rate_dps",
-            a.state_gate_max_rate_radps.to_degrees(),
-            90.0,
-            3600.0,
-            false,
-        )?;
-        check_range(
-            "app.state_gate_att_margin_deg",
-            a.state_gate_att_margin_rad.to_degrees(),
-            1.0,
-            90.0,
             false,
         )?;
         check_range(

@@ -1508,3 +1508,111 @@ fn given_a_camera_stream_that_drops_then_the_app_reopens_it_and_lands() {
     }
     panic!("no landing on seeds {LANDING_SEEDS:?}: {misses:?}");
 }
+
+/// Given a flight in OFFBOARD, when another address sends heartbeats with the autopilot's id
+/// claiming POSCTL (a pilot's takeover, forged) at 5 Hz and, once, a burst of five ground-vehicle
+/// fixes 40 m north of the real ones (copied from the simulator's GCS link), then neither
+/// moves the app: all counted as spoofed, no takeover, and it lands.
+#[test]
+fn given_a_forged_takeover_and_ground_vehicle_fixes_from_another_address_then_ignored_and_it_lands()
+{
+    let _g = one_at_a_time();
+    let mut misses = Vec::new();
+    for seed in LANDING_SEEDS {
+        let gcs = UdpSocket::bind("127.0.0.1:0").expect("gcs socket");
+        gcs.set_read_timeout(Some(Duration::from_millis(5)))
+            .expect("timeout");
+        let gcs_port = gcs.local_addr().expect("gcs addr").port();
+        let CameraFlight {
+            sim,
+            app,
+            log,
+            app_port,
+        } = CameraFlight::start(
+            &format!("forged-{seed}"),
+            "forged",
+            "static",
+            seed,
+            &[
+                "--gcs-local-port",
+                "0",
+                "--gcs-port",
+                &gcs_port.to_string(),
+                "--rover-link",
+                "both",
+            ],
+            40.0,
+        );
+        sim.wait_event("\"armed\"", Duration::from_secs(20));
+        let stop = Arc::new(AtomicBool::new(false));
+        let stop2 = stop.clone();
+        let forger = std::thread::spawn(move || {
+            let s = UdpSocket::bind("127.0.0.1:0").expect("forger socket");
+            let (mut rx, mut msgs, mut counters) = (vec![0u8; 2048], vec![], Default::default());
+            let (mut frame, mut sent, mut burst_sent) = (vec![], 0u64, false);
+            let mut posctl = px4_heartbeat();
+            if let MavMessage::HEARTBEAT(h) = &mut posctl {
+                h.base_mode |= c::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+                h.system_status = c::MavState::MAV_STATE_ACTIVE;
+            }
+            let mut next = Instant::now();
+            while !stop2.load(Ordering::Relaxed) {
+                if let Ok((len, _)) = gcs.recv_from(&mut rx) {
+                    msgs.clear();
+                    link::parse_datagram(&rx[..len], &mut msgs, &mut counters);
+                    for (h, m) in &msgs {
+                        if let (2, MavMessage::GLOBAL_POSITION_INT(g), false) =
+                            (h.system_id, m, burst_sent)
+                        {
+                            // 40 m north: 3.6e-4 degrees of latitude.
+                            let mut g = g.clone();
+                            g.lat += 3_597;
+                            let m = MavMessage::GLOBAL_POSITION_INT(g);
+                            for k in 0..5u8 {
+                                let header = mavlink::MavHeader {
+                                    system_id: 2,
+                                    component_id: 1,
+                                    sequence: k,
+                                };
+                                frame.clear();
+                                mavlink::write_v2_msg(&mut frame, header, &m).expect("encode");
+                                if s.send_to(&frame, ("127.0.0.1", app_port)).is_ok() {
+                                    sent += 1;
+                                }
+                            }
+                            burst_sent = true;
+                        }
+                    }
+                }
+                if Instant::now() >= next {
+                    next += Duration::from_millis(200);
+                    encode_as_autopilot(&mut frame, sent as u8, &posctl);
+                    if s.send_to(&frame, ("127.0.0.1", app_port)).is_ok() {
+                        sent += 1;
+                    }
+                }
+            }
+            (sent, burst_sent)
+        });
+        let (st, report) = finish_fly(app, Duration::from_secs(70));
+        stop.store(true, Ordering::Relaxed);
+        let (sent, burst) = forger.join().expect("forger");
+        assert_ne!(end_kind(&report), "taken_over", "report: {report}");
+        let outcome = sim.outcome(Duration::from_secs(20));
+        assert_clean_exit(st, "dynland fly");
+        assert!(burst, "no ground-vehicle fix seen on the GCS link");
+        let spoofed = report["link"]["spoofed"].as_u64().expect("spoofed");
+        eprintln!("forged seed {seed}: sent {sent}, spoofed {spoofed}, {outcome}");
+        assert!(
+            spoofed <= sent && spoofed + 3 >= sent && spoofed >= 10,
+            "sent {sent}, spoofed {spoofed}: {report}"
+        );
+        if outcome["outcome"] == "landed" {
+            assert_eq!(end_kind(&report), "landed", "report: {report}");
+            assert_log_complete(&log);
+            return;
+        }
+        misses.push(format!("seed {seed}: {outcome}"));
+    }
+    panic!("no landing on seeds {LANDING_SEEDS:?}: {misses:?}");
+}

@@ -493,8 +493,8 @@ impl CompanionNode {
         }
     }
 
-    /// The plausible-state gate on a position or attitude (other messages pass): whether to
-    /// take it; logs the first rejection of a run and a reset taken.
+    /// The plausible-state gate on a position (other messages pass): whether to take it; logs
+    /// the first rejection of a run and a reset taken.
     fn plausible(&mut self, local_s: f64, msg: &MavMessage, out: &mut NodeOutput) -> bool {
         let pre = self.before_flight();
         let (what, unit, verdict) = match msg {
@@ -502,11 +502,6 @@ impl CompanionNode {
                 "LOCAL_POSITION_NED",
                 "m",
                 self.gate.check_position(&self.ap.vehicle, p, pre),
-            ),
-            MavMessage::ATTITUDE_QUATERNION(a) => (
-                "ATTITUDE_QUATERNION",
-                "rad",
-                self.gate.check_attitude(&self.ap.vehicle, a, pre),
             ),
             _ => return true,
         };

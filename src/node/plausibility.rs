@@ -1,13 +1,15 @@
-//! Plausible vehicle state: a LOCAL_POSITION_NED or ATTITUDE_QUATERNION that jumps against the
-//! previous state is not flown on (pure: the previous state and the new sample in, a verdict
-//! out; time is the messages' own).
+//! Plausible vehicle state: a LOCAL_POSITION_NED that jumps against the previous state is not
+//! flown on (pure: the previous state and the new sample in, a verdict out; time is the
+//! messages' own).
 //!
 //! A position is plausible when it is within `0.5 a dt² + margin` of the previous one carried
 //! forward with its velocity (`a`: `app.state_gate_accel_mps2`, more than the vehicle can
 //! do; `margin`: `app.state_gate_pos_margin_m`, above the estimator's noise), and its velocity
-//! within `a dt + app.state_gate_vel_margin_mps` of the previous one; an attitude when it has
-//! turned by at most `app.state_gate_max_rate_dps · dt + app.state_gate_att_margin_deg` from the
-//! previous one. A sample older than the newest one is implausible too.
+//! within `a dt + app.state_gate_vel_margin_mps` of the previous one. A sample older than the
+//! newest one is implausible too. Attitudes are not gated: in two of the recorded campaign
+//! flights (truck seed 3, static seed 5) the simulated vehicle's attitude turns 18-21 degrees
+//! within one 10 ms ATTITUDE_QUATERNION period, and a rejected attitude has no stale failsafe
+//! behind it (the state's age is the position's).
 //!
 //! A rejected sample leaves the state as it was: if the jump persists, the state goes stale and
 //! the flight core's stale-state failsafe hands the vehicle back to PX4 (which flies on its own
@@ -21,8 +23,8 @@
 
 use super::telemetry::VehicleTelemetry;
 use crate::params::AppParams;
-use mavlink::dialects::common::{ATTITUDE_QUATERNION_DATA, LOCAL_POSITION_NED_DATA};
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use mavlink::dialects::common::LOCAL_POSITION_NED_DATA;
+use nalgebra::Vector3;
 use serde::Serialize;
 
 /// A sample this much newer than the last accepted one is taken as it is (the stream had
@@ -36,14 +38,14 @@ pub enum GateVerdict {
     Accept,
     /// A jump that persisted before the flight: take it as the estimator's new state.
     Reanchor {
-        /// How far it was from the old state (m for a position, rad for an attitude).
+        /// How far it was from the old state, m.
         jump: f64,
     },
     /// A jump: do not fly on it.
     Reject {
-        /// How far it was from the prediction (m for a position, rad for an attitude).
+        /// How far it was from the prediction, m.
         error: f64,
-        /// The plausible bound it exceeded (same unit).
+        /// The plausible bound it exceeded, m.
         bound: f64,
         /// The first rejection after an accepted sample (log it).
         first: bool,
@@ -55,8 +57,6 @@ pub enum GateVerdict {
 pub struct GateStatus {
     /// Positions rejected as jumps.
     pub rejected_positions: u64,
-    /// Attitudes rejected as jumps.
-    pub rejected_attitudes: u64,
     /// Persistent jumps taken as the estimator's reset before the flight.
     pub reanchors: u64,
 }
@@ -66,12 +66,6 @@ struct PosSample {
     t_s: f64,
     p_ned_m: Vector3<f64>,
     v_ned_mps: Vector3<f64>,
-}
-
-#[derive(Debug, Clone, Copy)]
-struct AttSample {
-    t_s: f64,
-    q: UnitQuaternion<f64>,
 }
 
 /// A run of rejected samples that agree with one another, since `since_s`.
@@ -87,13 +81,9 @@ pub struct StateGate {
     accel_mps2: f64,
     pos_margin_m: f64,
     vel_margin_mps: f64,
-    max_rate_radps: f64,
-    att_margin_rad: f64,
     persist_s: f64,
     pos_candidate: Option<Candidate<PosSample>>,
-    att_candidate: Option<Candidate<AttSample>>,
     pos_rejecting: bool,
-    att_rejecting: bool,
     status: GateStatus,
 }
 
@@ -104,13 +94,9 @@ impl StateGate {
             accel_mps2: app.state_gate_accel_mps2,
             pos_margin_m: app.state_gate_pos_margin_m,
             vel_margin_mps: app.state_gate_vel_margin_mps,
-            max_rate_radps: app.state_gate_max_rate_radps,
-            att_margin_rad: app.state_gate_att_margin_rad,
             persist_s: app.state_gate_persist_s,
             pos_candidate: None,
-            att_candidate: None,
             pos_rejecting: false,
-            att_rejecting: false,
             status: GateStatus::default(),
         }
     }
@@ -118,9 +104,7 @@ impl StateGate {
     /// Back to nothing seen.
     pub fn reset(&mut self) {
         self.pos_candidate = None;
-        self.att_candidate = None;
         self.pos_rejecting = false;
-        self.att_rejecting = false;
         self.status = GateStatus::default();
     }
 
@@ -145,21 +129,6 @@ impl StateGate {
         let e_v = (new.v_ned_mps - old.v_ned_mps).norm();
         let b_v = self.accel_mps2 * dt + self.vel_margin_mps;
         (e_p.max(e_v / b_v * b_p), b_p)
-    }
-
-    /// Attitude error (rad) of `new` against `old` and its bound, as [`Self::pos_jump`].
-    fn att_jump(&self, old: &AttSample, new: &AttSample) -> (f64, f64) {
-        let dt = new.t_s - old.t_s;
-        if dt > MAX_GATE_GAP_S {
-            return (0.0, 1.0);
-        }
-        if !(dt >= 0.0) {
-            return (f64::INFINITY, 0.0);
-        }
-        (
-            old.q.angle_to(&new.q),
-            self.max_rate_radps * dt + self.att_margin_rad,
-        )
     }
 
     /// A LOCAL_POSITION_NED against the telemetry's newest position; `may_reanchor`: before
@@ -197,60 +166,15 @@ impl StateGate {
             |a, b| (b.p_ned_m - a.p_ned_m).norm(),
         );
         (self.pos_candidate, self.pos_rejecting) = (run.candidate, run.rejecting);
-        self.count(v, true);
+        self.count(v);
         v
     }
 
-    /// An ATTITUDE_QUATERNION against the telemetry's newest attitude (see
-    /// [`Self::check_position`]). A quaternion far from unit norm is left to the telemetry
-    /// (which ignores it).
-    pub fn check_attitude(
-        &mut self,
-        prev: &VehicleTelemetry,
-        a: &ATTITUDE_QUATERNION_DATA,
-        may_reanchor: bool,
-    ) -> GateVerdict {
-        let q = Quaternion::new(
-            f64::from(a.q1),
-            f64::from(a.q2),
-            f64::from(a.q3),
-            f64::from(a.q4),
-        );
-        if !(q.norm() > 0.5) || !prev.t_att_s.is_finite() {
-            return GateVerdict::Accept;
-        }
-        let new = AttSample {
-            t_s: f64::from(a.time_boot_ms) * 1e-3,
-            q: UnitQuaternion::from_quaternion(q),
-        };
-        let old = AttSample {
-            t_s: prev.t_att_s,
-            q: prev.q_ned_frd,
-        };
-        let mut run = Run {
-            candidate: self.att_candidate,
-            rejecting: self.att_rejecting,
-        };
-        let v = run.judge(
-            &old,
-            new,
-            |a, b| self.att_jump(a, b),
-            |x| x.t_s,
-            self.persist_s,
-            may_reanchor,
-            |a, b| a.q.angle_to(&b.q),
-        );
-        (self.att_candidate, self.att_rejecting) = (run.candidate, run.rejecting);
-        self.count(v, false);
-        v
-    }
-
-    fn count(&mut self, v: GateVerdict, position: bool) {
-        match (v, position) {
-            (GateVerdict::Reanchor { .. }, _) => self.status.reanchors += 1,
-            (GateVerdict::Reject { .. }, true) => self.status.rejected_positions += 1,
-            (GateVerdict::Reject { .. }, false) => self.status.rejected_attitudes += 1,
-            (GateVerdict::Accept, _) => {}
+    fn count(&mut self, v: GateVerdict) {
+        match v {
+            GateVerdict::Reanchor { .. } => self.status.reanchors += 1,
+            GateVerdict::Reject { .. } => self.status.rejected_positions += 1,
+            GateVerdict::Accept => {}
         }
     }
 }
@@ -441,39 +365,5 @@ mod tests {
             feed(&mut g, &mut tm, &pos(3500, 9.0, 0.0, 0.0), false),
             GateVerdict::Accept
         );
-    }
-
-    #[test]
-    fn given_attitudes_then_a_flip_is_rejected_and_fast_rotation_accepted() {
-        let (mut g, mut tm) = (gate(), VehicleTelemetry::default());
-        let att = |t_ms: u32, yaw: f64| {
-            let q = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
-            ATTITUDE_QUATERNION_DATA {
-                time_boot_ms: t_ms,
-                q1: q.w as f32,
-                q2: q.i as f32,
-                q3: q.j as f32,
-                q4: q.k as f32,
-                ..Default::default()
-            }
-        };
-        let mut feed_att = |t_ms: u32, yaw: f64| {
-            let a = att(t_ms, yaw);
-            let v = g.check_attitude(&tm, &a, false);
-            if !matches!(v, GateVerdict::Reject { .. }) {
-                tm.on_attitude(&a);
-            }
-            v
-        };
-        // Given a yaw at 5 rad/s (fast, real) at 100 Hz: accepted
-        for k in 0..100u32 {
-            assert_eq!(feed_att(k * 10, f64::from(k) * 0.05), GateVerdict::Accept);
-        }
-        // When one sample says 60 degrees further: rejected
-        assert!(matches!(
-            feed_att(1000, 99.0 * 0.05 + 0.05 + 60f64.to_radians()),
-            GateVerdict::Reject { .. }
-        ));
-        assert_eq!(feed_att(1010, 101.0 * 0.05), GateVerdict::Accept);
     }
 }
