@@ -1251,7 +1251,13 @@ fn given_a_state_spoof_from_another_address_when_flying_then_ignored_and_it_land
 /// The largest jump between consecutive vehicle records (LOCAL_POSITION_NED taken) in a log:
 /// the distance of each position from the previous one carried with its velocity, m.
 fn largest_vehicle_step_m(log: &Path) -> f64 {
-    let recs = dynland::log::read_topic::<Value>(log, "/vehicle/state").expect("read vehicle");
+    largest_vehicle_step_until_m(log, f64::INFINITY)
+}
+
+/// [`largest_vehicle_step_m`] over the records before autopilot time `t_max_s`.
+fn largest_vehicle_step_until_m(log: &Path, t_max_s: f64) -> f64 {
+    let mut recs = dynland::log::read_topic::<Value>(log, "/vehicle/state").expect("read vehicle");
+    recs.retain(|(t, _)| *t < t_max_s);
     assert!(recs.len() > 50, "{} vehicle records", recs.len());
     let get = |v: &Value, key: &str| -> [f64; 3] {
         [0, 1, 2].map(|i| v[key][i].as_f64().expect("vector"))
@@ -1332,7 +1338,16 @@ fn given_a_persistent_position_jump_in_flight_then_the_app_hands_back() {
     let reason = report["end"]["reason"].as_str().unwrap_or_default();
     assert!(reason.contains("vehicle state stale"), "reason: {reason}");
     assert_eq!(report["state_gate"]["reanchors"], 0, "{report}");
-    assert!(largest_vehicle_step_m(&log) < 0.5);
+    // Until the hand-back (after it the app flies nothing; a sample 1 s after the last taken
+    // one is taken as a new start).
+    let t_failsafe = dynland::log::read_topic::<Value>(&log, "/app/event")
+        .expect("events")
+        .into_iter()
+        .find(|(_, v)| v["kind"] == "failsafe")
+        .map(|(t, _)| t)
+        .expect("failsafe event");
+    let step = largest_vehicle_step_until_m(&log, t_failsafe);
+    assert!(step < 0.5, "the app's vehicle state stepped {step:.2} m");
     let ev = events(&log);
     let jump = ev
         .iter()
