@@ -1205,4 +1205,57 @@ mod tests {
             .iter()
             .any(|(_, r)| matches!(r, Record::Event(e) if e.kind == "wait_limit")));
     }
+
+    #[test]
+    fn given_a_position_jump_then_the_node_keeps_its_state_and_says_why() {
+        // Given the autopilot's position at 1 m up
+        let mut n = node(TimeBase::Lockstep);
+        let mut out = NodeOutput::default();
+        let at = |t_ms, z| {
+            MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                time_boot_ms: t_ms,
+                z,
+                ..Default::default()
+            })
+        };
+        n.on_message(0.0, &from(1), &at(1000, -1.0), &mut out);
+        // When the next one, 20 ms later, says 3 m higher
+        n.on_message(0.02, &from(1), &at(1020, -4.0), &mut out);
+        // Then the node's vehicle is where it was, the jump is counted and logged once
+        assert_eq!(n.autopilot().vehicle.p_ned_m.z, -1.0);
+        assert_eq!(n.status().state_gate.rejected_positions, 1);
+        let said = |out: &NodeOutput| {
+            out.records
+                .iter()
+                .filter(|(_, r)| matches!(r, Record::Event(e) if e.kind == "implausible_state"))
+                .count()
+        };
+        assert_eq!(said(&out), 1);
+        n.on_message(0.04, &from(1), &at(1040, -4.0), &mut out);
+        assert_eq!(said(&out), 1, "a run of rejections is logged once");
+        // And the real stream goes on being taken
+        n.on_message(0.06, &from(1), &at(1060, -1.0), &mut out);
+        assert_eq!(n.autopilot().vehicle.t_pos_s, 1.06);
+    }
+
+    #[test]
+    fn given_a_refusal_before_the_handshake_then_the_mission_ends_with_the_reason_and_not_later() {
+        let mut n = node(TimeBase::Lockstep);
+        let mut out = NodeOutput::default();
+        assert!(n.before_handshake());
+        assert!(n.refuse_flight(0.1, "two addresses claim the autopilot".into(), &mut out));
+        assert!(n.is_done());
+        assert_eq!(
+            n.status().end,
+            Some(MissionEnd::HandshakeFailed {
+                reason: "two addresses claim the autopilot".into()
+            })
+        );
+        assert!(out
+            .records
+            .iter()
+            .any(|(_, r)| matches!(r, Record::Event(e) if e.kind == "source_conflict")));
+        // A done node refuses nothing more.
+        assert!(!n.refuse_flight(0.2, "again".into(), &mut out));
+    }
 }
