@@ -424,6 +424,12 @@ pub struct AppParams {
     pub autopilot_sysid: u8,
     /// MAVLink system id of the ground vehicle (GLOBAL_POSITION_INT source).
     pub ground_vehicle_sysid: u8,
+    /// The autopilot's network address (`IP:PORT`, or `IP` for any port); empty: the first
+    /// address it is heard from (`udpout:` links: the link's peer). Its system id from any
+    /// other address is spoofed and ignored ([`crate::node::pins`]).
+    pub autopilot_peer: String,
+    /// The ground vehicle's network address on its link, same forms; empty: the first one.
+    pub ground_vehicle_peer: String,
     /// Our own system id (HEARTBEAT as MAV_TYPE_ONBOARD_CONTROLLER, component 191).
     pub own_sysid: u8,
     /// Local origin of the NED frame: [lat_deg, lon_deg, alt_m], or empty to take the
@@ -472,6 +478,17 @@ pub struct AppParams {
     pub end_rest_s: f64,
     /// End's vision evidence: the newest tag measurement at most this old, s.
     pub end_vision_max_age_s: f64,
+    /// Plausible state ([`crate::node::plausibility`]): a position more than
+    /// `0.5 a dt² + state_gate_pos_margin_m` from the previous one carried with its velocity
+    /// is a jump; this is `a`, above what the vehicle can do, m/s².
+    pub state_gate_accel_mps2: f64,
+    /// Plausible state: the position margin (above the estimator's noise), m.
+    pub state_gate_pos_margin_m: f64,
+    /// Plausible state: a velocity change beyond `a dt` plus this is a jump, m/s.
+    pub state_gate_vel_margin_mps: f64,
+    /// Plausible state: a jump whose samples agree with one another this long is the
+    /// estimator's reset: taken before the flight (in flight the stale failsafe hands back), s.
+    pub state_gate_persist_s: f64,
 }
 
 /// The quadrotor's front camera: frame source, intrinsics, distortion and mount (paper II-E).
@@ -509,6 +526,11 @@ pub struct CameraParams {
     pub frame_period_s: f64,
     /// Live sources (`v4l2:`, `gst:`): exposure time = arrival time minus this latency, s.
     pub capture_latency_s: f64,
+    /// Live sources (`sitl:`, `v4l2:`, `gst:`) not there or dropped are opened again after
+    /// this wait, doubling per failed attempt, s.
+    pub reopen_backoff_min_s: f64,
+    /// The longest wait between two attempts to open a live source, s.
+    pub reopen_backoff_max_s: f64,
 }
 
 /// Which OpenCV PnP solver gives the bundle pose.
@@ -1178,6 +1200,18 @@ impl Params {
                 ));
             }
         }
+        for (key, text) in [
+            ("app.autopilot_peer", &a.autopilot_peer),
+            ("app.ground_vehicle_peer", &a.ground_vehicle_peer),
+        ] {
+            if let Err(e) = crate::node::pins::PeerSpec::parse(text) {
+                return Err(invalid(
+                    key,
+                    format!("\"{text}\""),
+                    format!("empty (learned from the first message), IP or IP:PORT ({e})"),
+                ));
+            }
+        }
         for (key, id) in [
             ("app.autopilot_sysid", a.autopilot_sysid),
             ("app.ground_vehicle_sysid", a.ground_vehicle_sysid),
@@ -1252,6 +1286,34 @@ impl Params {
         pos("app.end_rest_max_speed_mps", a.end_rest_max_speed_mps, 2.0)?;
         nonneg("app.end_rest_s", a.end_rest_s, 5.0)?;
         pos("app.end_vision_max_age_s", a.end_vision_max_age_s, 5.0)?;
+        check_range(
+            "app.state_gate_accel_mps2",
+            a.state_gate_accel_mps2,
+            5.0,
+            200.0,
+            false,
+        )?;
+        check_range(
+            "app.state_gate_pos_margin_m",
+            a.state_gate_pos_margin_m,
+            0.05,
+            10.0,
+            false,
+        )?;
+        check_range(
+            "app.state_gate_vel_margin_mps",
+            a.state_gate_vel_margin_mps,
+            0.1,
+            20.0,
+            false,
+        )?;
+        check_range(
+            "app.state_gate_persist_s",
+            a.state_gate_persist_s,
+            0.05,
+            10.0,
+            false,
+        )?;
         if a.end_settle_s + a.end_rest_s >= a.disarm_timeout_s {
             return Err(invalid(
                 "app.disarm_timeout_s",
@@ -1307,6 +1369,20 @@ impl Params {
         pos("camera.stall_timeout_s", c.stall_timeout_s, 60.0)?;
         pos("camera.frame_period_s", c.frame_period_s, 10.0)?;
         nonneg("camera.capture_latency_s", c.capture_latency_s, 1.0)?;
+        check_range(
+            "camera.reopen_backoff_min_s",
+            c.reopen_backoff_min_s,
+            0.01,
+            60.0,
+            false,
+        )?;
+        check_range(
+            "camera.reopen_backoff_max_s",
+            c.reopen_backoff_max_s,
+            c.reopen_backoff_min_s,
+            600.0,
+            false,
+        )?;
 
         let v = &self.vision;
         if v.family != "tag36h11" {

@@ -187,8 +187,10 @@ impl Sim {
             .arg(e2e_scenario(scenario))
             .args(["--seed", &seed.to_string(), "--json"])
             .args(extra)
-            .args(["--offboard-port", &app_port.to_string()])
-            .args(["--offboard-local-port", "0", "--linger-s", "3"]);
+            .args(["--offboard-port", &app_port.to_string(), "--linger-s", "3"]);
+        if !extra.contains(&"--offboard-local-port") {
+            cmd.args(["--offboard-local-port", "0"]);
+        }
         match camera_port {
             Some(p) => cmd.args(["--camera-port", &p.to_string()]),
             None => cmd.arg("--no-camera"),
@@ -299,6 +301,19 @@ fn start_fly(
     time_limit_s: f64,
     stderr: &Path,
 ) -> Child {
+    start_fly_with(params, app_port, camera, log, time_limit_s, stderr, &[])
+}
+
+/// [`start_fly`] with more `dynland fly` arguments.
+fn start_fly_with(
+    params: &Path,
+    app_port: u16,
+    camera: &str,
+    log: &Path,
+    time_limit_s: f64,
+    stderr: &Path,
+    extra: &[&str],
+) -> Child {
     Command::new(app_bin())
         .current_dir(root())
         .arg("fly")
@@ -309,6 +324,7 @@ fn start_fly(
         .arg("--log")
         .arg(log)
         .args(["--time-limit-s", &time_limit_s.to_string(), "--json"])
+        .args(extra)
         .env("RUST_LOG", "info")
         .stdout(Stdio::piped())
         .stderr(std::fs::File::create(stderr).expect("stderr file"))
@@ -1031,4 +1047,587 @@ fn given_the_ground_vehicle_on_its_own_link_when_flying_then_it_lands() {
         report["link"]["foreign"].as_u64().unwrap_or(0) > 100,
         "report: {report}"
     );
+}
+
+/// Encodes `msg` as the autopilot's (system 1, component 1: what [`link::classify`] takes for
+/// the autopilot; [`link::encode`] writes the app's component 191).
+fn encode_as_autopilot(buf: &mut Vec<u8>, sequence: u8, msg: &MavMessage) {
+    buf.clear();
+    let header = mavlink::MavHeader {
+        system_id: 1,
+        component_id: 1,
+        sequence,
+    };
+    mavlink::write_v2_msg(buf, header, msg).expect("encode");
+}
+
+/// A HEARTBEAT as PX4's (system 1, component 1) in POSCTL, ready to arm: what an impostor of
+/// the autopilot sends.
+fn px4_heartbeat() -> MavMessage {
+    MavMessage::HEARTBEAT(c::HEARTBEAT_DATA {
+        custom_mode: 3 << 16,
+        mavtype: c::MavType::MAV_TYPE_QUADROTOR,
+        autopilot: c::MavAutopilot::MAV_AUTOPILOT_PX4,
+        base_mode: c::MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        system_status: c::MavState::MAV_STATE_STANDBY,
+        mavlink_version: 3,
+    })
+}
+
+/// Sends the autopilot's HEARTBEAT (system 1) to the app's port from a socket of its own, 5 a
+/// second, until `stop`; returns the socket's address at once and the count sent at the end.
+fn impostor_heartbeats(
+    app_port: u16,
+    stop: Arc<AtomicBool>,
+) -> (std::net::SocketAddr, std::thread::JoinHandle<u64>) {
+    let s = UdpSocket::bind("127.0.0.1:0").expect("impostor socket");
+    let addr = s.local_addr().expect("impostor addr");
+    let h = std::thread::spawn(move || {
+        let mut frame = vec![];
+        let mut n = 0u64;
+        while !stop.load(Ordering::Relaxed) {
+            encode_as_autopilot(&mut frame, n as u8, &px4_heartbeat());
+            if s.send_to(&frame, ("127.0.0.1", app_port)).is_ok() {
+                n += 1;
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        }
+        n
+    });
+    (addr, h)
+}
+
+/// Given heartbeats with the autopilot's system id from another address before the autopilot
+/// speaks, when the simulator then starts, then the app does not fly: it ends the handshake
+/// with a reason naming both addresses and the params key that fixes it, and the simulated PX4
+/// is never armed.
+#[test]
+fn given_two_addresses_claiming_the_autopilot_before_the_handshake_then_both_are_named_and_it_does_not_fly(
+) {
+    let _g = one_at_a_time();
+    let dir = tmp_dir("claimants");
+    let params = params_for("static", &dir);
+    let app_port = free_udp_port();
+    let log = dir.join("claimants.mcap");
+    let app = start_fly(
+        &params,
+        app_port,
+        "none",
+        &log,
+        30.0,
+        &dir.join("fly.stderr"),
+    );
+    let stop = Arc::new(AtomicBool::new(false));
+    let (impostor, sender) = impostor_heartbeats(app_port, stop.clone());
+    // The impostor speaks first (the app binds its port at once; a second is ample).
+    std::thread::sleep(Duration::from_secs(1));
+    let sim = Sim::start("static", 0, app_port, None);
+    let (st, report) = finish_fly(app, Duration::from_secs(30));
+    stop.store(true, Ordering::Relaxed);
+    let sent = sender.join().expect("impostor");
+    assert!(sent > 3, "impostor sent {sent}");
+    assert_clean_exit(st, "dynland fly");
+    assert_eq!(end_kind(&report), "handshake_failed", "report: {report}");
+    let reason = report["end"]["reason"].as_str().unwrap_or_default();
+    assert!(
+        reason.contains(&impostor.to_string()) && reason.contains("two addresses claim"),
+        "the impostor {impostor} is named: {reason}"
+    );
+    assert!(reason.contains("app.autopilot_peer"), "the fix: {reason}");
+    // Both addresses: the impostor's and the simulator's (another 127.0.0.1 port).
+    assert_eq!(reason.matches("127.0.0.1:").count(), 2, "{reason}");
+    assert_log_complete_or_short(&log);
+    assert!(
+        events(&log).iter().any(|(k, _)| k == "source_conflict"),
+        "no source_conflict event"
+    );
+    // PX4 was never armed.
+    let mut sim_events = vec![];
+    while let Ok(l) = sim.events.recv_timeout(Duration::from_millis(500)) {
+        sim_events.push(l);
+    }
+    assert!(
+        !sim_events.iter().any(|l| l.contains("\"armed\"")),
+        "{sim_events:?}"
+    );
+    eprintln!("claimants: {reason}");
+}
+
+/// A log that was finished (footer written), however few messages it has.
+fn assert_log_complete_or_short(path: &Path) {
+    let bytes = std::fs::read(path).expect("read log");
+    assert!(
+        bytes.ends_with(b"\x89MCAP0\r\n"),
+        "{}: log not finished",
+        path.display()
+    );
+}
+
+/// Given a flight with the simulator's GCS link on, when a third socket repeats the vehicle's
+/// own LOCAL_POSITION_NED (read on the GCS link) 3 m higher, with the autopilot's system id,
+/// at 100 Hz from the arming on, then the app does not fly on it (every one counted as
+/// spoofed) and it lands. Before the pinned sources the vehicle flew into the ground.
+#[test]
+fn given_a_state_spoof_from_another_address_when_flying_then_ignored_and_it_lands() {
+    let _g = one_at_a_time();
+    let mut misses = Vec::new();
+    for seed in LANDING_SEEDS {
+        let gcs = UdpSocket::bind("127.0.0.1:0").expect("gcs socket");
+        gcs.set_read_timeout(Some(Duration::from_millis(5)))
+            .expect("timeout");
+        let gcs_port = gcs.local_addr().expect("gcs addr").port();
+        let CameraFlight {
+            sim,
+            app,
+            log,
+            app_port,
+        } = CameraFlight::start(
+            &format!("statespoof-{seed}"),
+            "statespoof",
+            "static",
+            seed,
+            &["--gcs-local-port", "0", "--gcs-port", &gcs_port.to_string()],
+            40.0,
+        );
+        sim.wait_event("\"armed\"", Duration::from_secs(20));
+        let stop = Arc::new(AtomicBool::new(false));
+        let stop2 = stop.clone();
+        let spoofer = std::thread::spawn(move || {
+            let s = UdpSocket::bind("127.0.0.1:0").expect("spoofer socket");
+            let (mut rx, mut msgs, mut counters) = (vec![0u8; 2048], vec![], Default::default());
+            let mut frame = vec![];
+            let mut last: Option<(c::LOCAL_POSITION_NED_DATA, Instant)> = None;
+            let (mut n, mut next) = (0u64, Instant::now());
+            while !stop2.load(Ordering::Relaxed) {
+                if let Ok((len, _)) = gcs.recv_from(&mut rx) {
+                    msgs.clear();
+                    link::parse_datagram(&rx[..len], &mut msgs, &mut counters);
+                    for (h, m) in &msgs {
+                        if let (1, MavMessage::LOCAL_POSITION_NED(p)) = (h.system_id, m) {
+                            last = Some((p.clone(), Instant::now()));
+                        }
+                    }
+                }
+                if let (Some((p, at)), true) = (last.as_ref(), Instant::now() >= next) {
+                    next += Duration::from_millis(10);
+                    let mut q = p.clone();
+                    q.time_boot_ms = p.time_boot_ms + at.elapsed().as_millis() as u32;
+                    q.z = p.z - 3.0;
+                    let m = MavMessage::LOCAL_POSITION_NED(q);
+                    encode_as_autopilot(&mut frame, n as u8, &m);
+                    if s.send_to(&frame, ("127.0.0.1", app_port)).is_ok() {
+                        n += 1;
+                    }
+                }
+            }
+            n
+        });
+        let (st, report) = finish_fly(app, Duration::from_secs(70));
+        stop.store(true, Ordering::Relaxed);
+        let sent = spoofer.join().expect("spoofer");
+        let outcome = sim.outcome(Duration::from_secs(20));
+        assert_clean_exit(st, "dynland fly");
+        let spoofed = report["link"]["spoofed"].as_u64().expect("spoofed");
+        eprintln!("statespoof seed {seed}: sent {sent}, spoofed {spoofed}, {outcome}");
+        assert!(sent > 200, "the spoof ran too short: {sent}");
+        assert!(
+            spoofed <= sent && spoofed * 10 >= sent * 9,
+            "sent {sent}, spoofed {spoofed}: {report}"
+        );
+        assert_ne!(
+            outcome["crash_reason"], "Ground",
+            "flew into the ground: {outcome}"
+        );
+        if outcome["outcome"] == "landed" {
+            assert_eq!(end_kind(&report), "landed", "report: {report}");
+            assert_log_complete(&log);
+            return;
+        }
+        misses.push(format!("seed {seed}: {outcome}"));
+    }
+    panic!("no landing on seeds {LANDING_SEEDS:?}: {misses:?}");
+}
+
+/// The largest jump between consecutive vehicle records (LOCAL_POSITION_NED taken) in a log:
+/// the distance of each position from the previous one carried with its velocity, m.
+fn largest_vehicle_step_m(log: &Path) -> f64 {
+    largest_vehicle_step_until_m(log, f64::INFINITY)
+}
+
+/// [`largest_vehicle_step_m`] over the records before autopilot time `t_max_s`.
+fn largest_vehicle_step_until_m(log: &Path, t_max_s: f64) -> f64 {
+    let mut recs = dynland::log::read_topic::<Value>(log, "/vehicle/state").expect("read vehicle");
+    recs.retain(|(t, _)| *t < t_max_s);
+    assert!(recs.len() > 50, "{} vehicle records", recs.len());
+    let get = |v: &Value, key: &str| -> [f64; 3] {
+        [0, 1, 2].map(|i| v[key][i].as_f64().expect("vector"))
+    };
+    recs.windows(2)
+        .map(|w| {
+            let dt = w[1].0 - w[0].0;
+            let (a, va, b) = (
+                get(&w[0].1, "p_ned_m"),
+                get(&w[0].1, "v_ned_mps"),
+                get(&w[1].1, "p_ned_m"),
+            );
+            (0..3)
+                .map(|i| (b[i] - a[i] - va[i] * dt).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .fold(0.0, f64::max)
+}
+
+/// Given the autopilot itself (its pinned address) reporting the vehicle 3 m higher for 0.2 s in
+/// flight (a glitch of its estimate: `dynland-sitl --position-glitch-at-s`), when the app flies
+/// the static scenario, then it does not fly on those positions (rejected, logged, the app's
+/// vehicle state never steps by more than 0.5 m) and it lands.
+#[test]
+fn given_a_position_glitch_from_the_autopilot_in_flight_then_not_flown_on_and_it_lands() {
+    let _g = one_at_a_time();
+    // The static flight arms at about 4 s and lands about 6 s later: the glitch is mid-flight.
+    let (report, log) = fly_and_land(
+        "glitch",
+        "static",
+        &["--no-gcs", "--position-glitch-at-s", "7.0"],
+        40.0,
+    );
+    let rejected = report["state_gate"]["rejected_positions"]
+        .as_u64()
+        .expect("rejected_positions");
+    // 0.2 s of the 50 Hz stream the app asks for.
+    assert!(
+        (5..=12).contains(&rejected),
+        "rejected {rejected}: {report}"
+    );
+    let step = largest_vehicle_step_m(&log);
+    assert!(step < 0.5, "the app's vehicle state stepped {step:.2} m");
+    assert!(
+        events(&log)
+            .iter()
+            .any(|(k, m)| k == "implausible_state" && m.contains("LOCAL_POSITION_NED")),
+        "no implausible_state event"
+    );
+}
+
+/// Given the autopilot's position stepping 3 m up in flight and staying there (an estimator
+/// reset the app cannot tell from an impostor: LOCAL_POSITION_NED has no reset counter), when
+/// the app flies, then it does not fly on it: the state goes stale and it hands the vehicle
+/// back to PX4 (which flies on its own estimate) within a second.
+#[test]
+fn given_a_persistent_position_jump_in_flight_then_the_app_hands_back() {
+    let _g = one_at_a_time();
+    let CameraFlight { sim, app, log, .. } = CameraFlight::start(
+        "jump",
+        "jump",
+        "static",
+        0,
+        &[
+            "--no-gcs",
+            "--position-glitch-at-s",
+            "7.0",
+            "--position-glitch-s",
+            "1000",
+        ],
+        40.0,
+    );
+    let (st, report) = finish_fly(app, Duration::from_secs(60));
+    drop(sim);
+    assert_clean_exit(st, "dynland fly");
+    assert_eq!(end_kind(&report), "handed_back", "report: {report}");
+    let reason = report["end"]["reason"].as_str().unwrap_or_default();
+    assert!(reason.contains("vehicle state stale"), "reason: {reason}");
+    assert_eq!(report["state_gate"]["reanchors"], 0, "{report}");
+    // Until the hand-back (after it the app flies nothing; a sample 1 s after the last taken
+    // one is taken as a new start).
+    let t_failsafe = dynland::log::read_topic::<Value>(&log, "/app/event")
+        .expect("events")
+        .into_iter()
+        .find(|(_, v)| v["kind"] == "failsafe")
+        .map(|(t, _)| t)
+        .expect("failsafe event");
+    let step = largest_vehicle_step_until_m(&log, t_failsafe);
+    assert!(step < 0.5, "the app's vehicle state stepped {step:.2} m");
+    let ev = events(&log);
+    let jump = ev
+        .iter()
+        .position(|(k, _)| k == "implausible_state")
+        .expect("implausible_state event");
+    let failsafe = ev
+        .iter()
+        .position(|(k, _)| k == "failsafe")
+        .expect("failsafe event");
+    assert!(jump < failsafe, "{ev:?}");
+}
+
+/// Given the autopilot's address named (`--autopilot-peer`, the simulator's fixed local port)
+/// and an impostor sending the autopilot's HEARTBEAT from the start, when the app is started
+/// before the simulator (its camera server not up yet either) and flies the static scenario,
+/// then the impostor is ignored (counted as spoofed), the app waits for its camera (saying so)
+/// and it lands.
+#[test]
+fn given_the_autopilot_peer_named_when_an_impostor_claims_its_id_then_ignored_and_it_lands() {
+    let _g = one_at_a_time();
+    let mut misses = Vec::new();
+    for seed in LANDING_SEEDS {
+        let dir = tmp_dir(&format!("peer-{seed}"));
+        let params = params_for("static", &dir);
+        let (app_port, sim_port, cam_port) = (free_udp_port(), free_udp_port(), free_tcp_port());
+        let log = dir.join("peer.mcap");
+        let stop = Arc::new(AtomicBool::new(false));
+        let app = start_fly_with(
+            &params,
+            app_port,
+            &format!("sitl:127.0.0.1:{cam_port}"),
+            &log,
+            40.0,
+            &dir.join("fly.stderr"),
+            &["--autopilot-peer", &format!("127.0.0.1:{sim_port}")],
+        );
+        let (_, sender) = impostor_heartbeats(app_port, stop.clone());
+        std::thread::sleep(Duration::from_millis(500));
+        let sim = Sim::start_with(
+            "static",
+            seed,
+            app_port,
+            Some(cam_port),
+            &["--no-gcs", "--offboard-local-port", &sim_port.to_string()],
+        );
+        let (st, report) = finish_fly(app, Duration::from_secs(70));
+        stop.store(true, Ordering::Relaxed);
+        let sent = sender.join().expect("impostor");
+        let outcome = sim.outcome(Duration::from_secs(20));
+        assert_clean_exit(st, "dynland fly");
+        let spoofed = report["link"]["spoofed"].as_u64().expect("spoofed");
+        // Every impostor heartbeat that was read is spoofed (the last few after the app's exit
+        // are not read).
+        assert!(
+            spoofed <= sent && spoofed + 10 >= sent && spoofed > 10,
+            "impostor sent {sent}, spoofed {spoofed}: {report}"
+        );
+        if outcome["outcome"] == "landed" {
+            assert_eq!(end_kind(&report), "landed", "report: {report}");
+            assert_log_complete(&log);
+            let ev = events(&log);
+            assert!(ev.iter().any(|(k, _)| k == "spoofed"));
+            assert!(
+                ev.iter()
+                    .any(|(k, m)| k == "camera" && m.contains("not available")),
+                "it said it waits for the camera: {ev:?}"
+            );
+            assert!(ev.iter().any(|(k, _)| k == "camera_open"), "{ev:?}");
+            return;
+        }
+        misses.push(format!("seed {seed}: {outcome}"));
+    }
+    panic!("no landing on seeds {LANDING_SEEDS:?}: {misses:?}");
+}
+
+/// A DLF1 proxy between the simulator's camera and the app that drops the app's connection
+/// after `frames` frames, then accepts its next connection (waited for at most 30 s) and
+/// forwards every frame until the simulator's stream ends; returns the connections accepted.
+fn dropping_camera_proxy(
+    listener: TcpListener,
+    sim_port: u16,
+    frames: usize,
+) -> std::thread::JoinHandle<usize> {
+    std::thread::spawn(move || {
+        let mut sim = TcpStream::connect(("127.0.0.1", sim_port)).expect("sim camera");
+        let (mut header, mut payload) = ([0u8; 32], vec![]);
+        let mut accepted = 0;
+        // The second connection is waited for at most 30 s (an app that never reopens).
+        listener.set_nonblocking(true).expect("nonblocking");
+        for limit in [Some(frames), None] {
+            let t0 = Instant::now();
+            let mut app = loop {
+                match listener.accept() {
+                    Ok((a, _)) => break a,
+                    Err(_) if t0.elapsed() < Duration::from_secs(30) => {
+                        std::thread::sleep(Duration::from_millis(20))
+                    }
+                    Err(_) => return accepted,
+                }
+            };
+            app.set_nonblocking(false).expect("blocking");
+            accepted += 1;
+            let mut n = 0;
+            while limit.is_none_or(|l| n < l) {
+                if sim.read_exact(&mut header).is_err() {
+                    return accepted;
+                }
+                let len = u32::from_le_bytes([header[28], header[29], header[30], header[31]]);
+                payload.resize(len as usize, 0);
+                if sim.read_exact(&mut payload).is_err() {
+                    return accepted;
+                }
+                if app
+                    .write_all(&header)
+                    .and_then(|_| app.write_all(&payload))
+                    .is_err()
+                {
+                    break;
+                }
+                n += 1;
+            }
+            let _ = app.shutdown(std::net::Shutdown::Both);
+        }
+        accepted
+    })
+}
+
+/// Given a camera stream that drops 2 s after it started (during the take-off, before the
+/// first detection), when the app flies the static scenario, then it reports the end, opens the
+/// stream again (with its backoff) and lands on the frames of the new connection.
+#[test]
+fn given_a_camera_stream_that_drops_then_the_app_reopens_it_and_lands() {
+    let _g = one_at_a_time();
+    let mut misses = Vec::new();
+    for seed in LANDING_SEEDS {
+        let dir = tmp_dir(&format!("reopen-{seed}"));
+        let params = params_for("static", &dir);
+        let (app_port, cam_port) = (free_udp_port(), free_tcp_port());
+        let sim = Sim::start("static", seed, app_port, Some(cam_port));
+        let listener = TcpListener::bind("127.0.0.1:0").expect("proxy");
+        let proxy_port = listener.local_addr().expect("addr").port();
+        let proxy = dropping_camera_proxy(listener, cam_port, 60);
+        let log = dir.join("reopen.mcap");
+        let app = start_fly(
+            &params,
+            app_port,
+            &format!("sitl:127.0.0.1:{proxy_port}"),
+            &log,
+            40.0,
+            &dir.join("fly.stderr"),
+        );
+        let (st, report) = finish_fly(app, Duration::from_secs(70));
+        let outcome = sim.outcome(Duration::from_secs(20));
+        let accepted = proxy.join().expect("proxy");
+        assert_clean_exit(st, "dynland fly");
+        assert_eq!(accepted, 2, "the app connected again");
+        let ev = events(&log);
+        assert!(
+            ev.iter().any(|(k, m)| k == "camera" && m.contains("ended")),
+            "{ev:?}"
+        );
+        assert!(
+            ev.iter()
+                .any(|(k, m)| k == "camera_open" && m.contains("open again")),
+            "{ev:?}"
+        );
+        if outcome["outcome"] == "landed" {
+            assert_eq!(end_kind(&report), "landed", "report: {report}");
+            assert_log_complete(&log);
+            return;
+        }
+        misses.push(format!("seed {seed}: {outcome}"));
+    }
+    panic!("no landing on seeds {LANDING_SEEDS:?}: {misses:?}");
+}
+
+/// Given a flight in OFFBOARD, when another address sends heartbeats with the autopilot's id
+/// claiming POSCTL (a pilot's takeover, forged) at 5 Hz and, once, a burst of five ground-vehicle
+/// fixes 40 m north of the real ones (copied from the simulator's GCS link), then neither
+/// moves the app: all counted as spoofed, no takeover, and it lands.
+#[test]
+fn given_a_forged_takeover_and_ground_vehicle_fixes_from_another_address_then_ignored_and_it_lands()
+{
+    let _g = one_at_a_time();
+    let mut misses = Vec::new();
+    for seed in LANDING_SEEDS {
+        let gcs = UdpSocket::bind("127.0.0.1:0").expect("gcs socket");
+        gcs.set_read_timeout(Some(Duration::from_millis(5)))
+            .expect("timeout");
+        let gcs_port = gcs.local_addr().expect("gcs addr").port();
+        let CameraFlight {
+            sim,
+            app,
+            log,
+            app_port,
+        } = CameraFlight::start(
+            &format!("forged-{seed}"),
+            "forged",
+            "static",
+            seed,
+            &[
+                "--gcs-local-port",
+                "0",
+                "--gcs-port",
+                &gcs_port.to_string(),
+                "--rover-link",
+                "both",
+            ],
+            40.0,
+        );
+        sim.wait_event("\"armed\"", Duration::from_secs(20));
+        let stop = Arc::new(AtomicBool::new(false));
+        let stop2 = stop.clone();
+        let forger = std::thread::spawn(move || {
+            let s = UdpSocket::bind("127.0.0.1:0").expect("forger socket");
+            let (mut rx, mut msgs, mut counters) = (vec![0u8; 2048], vec![], Default::default());
+            let (mut frame, mut sent, mut burst_sent) = (vec![], 0u64, false);
+            let mut posctl = px4_heartbeat();
+            if let MavMessage::HEARTBEAT(h) = &mut posctl {
+                h.base_mode |= c::MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+                h.system_status = c::MavState::MAV_STATE_ACTIVE;
+            }
+            let mut next = Instant::now();
+            while !stop2.load(Ordering::Relaxed) {
+                if let Ok((len, _)) = gcs.recv_from(&mut rx) {
+                    msgs.clear();
+                    link::parse_datagram(&rx[..len], &mut msgs, &mut counters);
+                    for (h, m) in &msgs {
+                        if let (2, MavMessage::GLOBAL_POSITION_INT(g), false) =
+                            (h.system_id, m, burst_sent)
+                        {
+                            // 40 m north: 3.6e-4 degrees of latitude.
+                            let mut g = g.clone();
+                            g.lat += 3_597;
+                            let m = MavMessage::GLOBAL_POSITION_INT(g);
+                            for k in 0..5u8 {
+                                let header = mavlink::MavHeader {
+                                    system_id: 2,
+                                    component_id: 1,
+                                    sequence: k,
+                                };
+                                frame.clear();
+                                mavlink::write_v2_msg(&mut frame, header, &m).expect("encode");
+                                if s.send_to(&frame, ("127.0.0.1", app_port)).is_ok() {
+                                    sent += 1;
+                                }
+                            }
+                            burst_sent = true;
+                        }
+                    }
+                }
+                if Instant::now() >= next {
+                    next += Duration::from_millis(200);
+                    encode_as_autopilot(&mut frame, sent as u8, &posctl);
+                    if s.send_to(&frame, ("127.0.0.1", app_port)).is_ok() {
+                        sent += 1;
+                    }
+                }
+            }
+            (sent, burst_sent)
+        });
+        let (st, report) = finish_fly(app, Duration::from_secs(70));
+        stop.store(true, Ordering::Relaxed);
+        let (sent, burst) = forger.join().expect("forger");
+        assert_ne!(end_kind(&report), "taken_over", "report: {report}");
+        let outcome = sim.outcome(Duration::from_secs(20));
+        assert_clean_exit(st, "dynland fly");
+        assert!(burst, "no ground-vehicle fix seen on the GCS link");
+        let spoofed = report["link"]["spoofed"].as_u64().expect("spoofed");
+        eprintln!("forged seed {seed}: sent {sent}, spoofed {spoofed}, {outcome}");
+        assert!(
+            spoofed <= sent && spoofed + 3 >= sent && spoofed >= 10,
+            "sent {sent}, spoofed {spoofed}: {report}"
+        );
+        if outcome["outcome"] == "landed" {
+            assert_eq!(end_kind(&report), "landed", "report: {report}");
+            assert_log_complete(&log);
+            return;
+        }
+        misses.push(format!("seed {seed}: {outcome}"));
+    }
+    panic!("no landing on seeds {LANDING_SEEDS:?}: {misses:?}");
 }

@@ -23,6 +23,8 @@ pub mod clock;
 pub mod handshake;
 pub mod link;
 pub mod mission;
+pub mod pins;
+pub mod plausibility;
 pub mod rates;
 pub mod telemetry;
 
@@ -48,6 +50,7 @@ use mission::{
     MissionEnd, MissionPhase, MissionSetpoint,
 };
 use nalgebra::{UnitQuaternion, Vector3};
+use plausibility::{GateStatus, GateVerdict, StateGate};
 use rates::RateMonitor;
 use serde::Serialize;
 
@@ -189,6 +192,8 @@ pub struct NodeStatus {
     /// The platform estimate of the last flight tick.
     #[serde(skip)]
     pub last_platform: Option<PlatformEstimate>,
+    /// The plausible-state gate's counters (jumps not flown on, resets taken).
+    pub state_gate: GateStatus,
 }
 
 /// The companion node (module docs).
@@ -221,6 +226,8 @@ pub struct CompanionNode {
     vision_height: Option<(f64, f64)>,
     /// The deck height measured from the tag was logged.
     deck_said: bool,
+    /// The plausible-state gate on the autopilot's position and attitude.
+    gate: StateGate,
 }
 
 /// PX4's hover thrust parameter.
@@ -277,6 +284,7 @@ impl CompanionNode {
             rates: RateMonitor::new(&params.app),
             vision_height: None,
             deck_said: false,
+            gate: StateGate::new(&params.app),
             params: params.clone(),
         })
     }
@@ -304,6 +312,7 @@ impl CompanionNode {
         self.rates.reset();
         self.vision_height = None;
         self.deck_said = false;
+        self.gate.reset();
     }
 
     /// Autopilot time at shell time `local_s` (None before the first stamped message on an
@@ -414,6 +423,9 @@ impl CompanionNode {
             }
             return;
         }
+        if !self.plausible(local_s, msg, out) {
+            return;
+        }
         let Some(ev) = self.ap.on_message(local_s, msg) else {
             return;
         };
@@ -478,6 +490,53 @@ impl CompanionNode {
         let now = self.ap_now(local_s);
         if let Some(end) = self.mission.on_autopilot_event(now, &ev, &self.ap) {
             self.status.end = Some(end);
+        }
+    }
+
+    /// The plausible-state gate on a position (other messages pass): whether to take it; logs
+    /// the first rejection of a run and a reset taken.
+    fn plausible(&mut self, local_s: f64, msg: &MavMessage, out: &mut NodeOutput) -> bool {
+        let pre = self.before_flight();
+        let (what, unit, verdict) = match msg {
+            MavMessage::LOCAL_POSITION_NED(p) => (
+                "LOCAL_POSITION_NED",
+                "m",
+                self.gate.check_position(&self.ap.vehicle, p, pre),
+            ),
+            _ => return true,
+        };
+        self.status.state_gate = self.gate.status();
+        let now = self.ap_now(local_s);
+        match verdict {
+            GateVerdict::Accept => true,
+            GateVerdict::Reanchor { jump } => {
+                let text = format!(
+                    "{what} jumped {jump:.2} {unit} and stayed there for {} s before the flight: \
+                     taken as the autopilot's estimator reset",
+                    self.params.app.state_gate_persist_s
+                );
+                self.event(now, "state_reset", text, out);
+                true
+            }
+            GateVerdict::Reject {
+                error,
+                bound,
+                first,
+            } => {
+                if first {
+                    let text = format!(
+                        "{what} jumped {error:.2} {unit} from the previous state (at most \
+                         {bound:.2} {unit} plausible): not flown on{}",
+                        if pre {
+                            ""
+                        } else {
+                            "; if it persists the state goes stale and the app hands back"
+                        }
+                    );
+                    self.event(now, "implausible_state", text, out);
+                }
+                false
+            }
         }
     }
 
@@ -586,6 +645,35 @@ impl CompanionNode {
             (MissionPhase::HandingBack { .. }, StopRequest::TimeLimit(_)) => {}
             _ => self.mission.stop(),
         }
+    }
+
+    /// The shell refuses to fly at shell time `local_s` (e.g. two addresses claim the
+    /// autopilot): while the node still waits for the autopilot (before the handshake) the
+    /// mission ends as a failed handshake with `reason`, logged as a `source_conflict` event;
+    /// later this is a no-op (the shell drops the impostor's traffic instead). Returns whether
+    /// the mission was ended.
+    pub fn refuse_flight(&mut self, local_s: f64, reason: String, out: &mut NodeOutput) -> bool {
+        if !self.before_handshake() {
+            return false;
+        }
+        let now = self.ap_now(local_s);
+        self.event(now, "source_conflict", reason.clone(), out);
+        self.mission.stop();
+        self.status.end = Some(MissionEnd::HandshakeFailed { reason });
+        true
+    }
+
+    /// Whether the flight has not started (waiting for the autopilot or in the handshake).
+    pub fn before_flight(&self) -> bool {
+        matches!(
+            self.mission.phase(),
+            MissionPhase::WaitAutopilot | MissionPhase::Handshake
+        )
+    }
+
+    /// Whether the node still waits for the autopilot (nothing sent to arm it yet).
+    pub fn before_handshake(&self) -> bool {
+        self.mission.phase() == MissionPhase::WaitAutopilot
     }
 
     fn hand_back(&mut self, local_s: f64, reason: String, out: &mut NodeOutput) {
@@ -1116,5 +1204,58 @@ mod tests {
             .records
             .iter()
             .any(|(_, r)| matches!(r, Record::Event(e) if e.kind == "wait_limit")));
+    }
+
+    #[test]
+    fn given_a_position_jump_then_the_node_keeps_its_state_and_says_why() {
+        // Given the autopilot's position at 1 m up
+        let mut n = node(TimeBase::Lockstep);
+        let mut out = NodeOutput::default();
+        let at = |t_ms, z| {
+            MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                time_boot_ms: t_ms,
+                z,
+                ..Default::default()
+            })
+        };
+        n.on_message(0.0, &from(1), &at(1000, -1.0), &mut out);
+        // When the next one, 20 ms later, says 3 m higher
+        n.on_message(0.02, &from(1), &at(1020, -4.0), &mut out);
+        // Then the node's vehicle is where it was, the jump is counted and logged once
+        assert_eq!(n.autopilot().vehicle.p_ned_m.z, -1.0);
+        assert_eq!(n.status().state_gate.rejected_positions, 1);
+        let said = |out: &NodeOutput| {
+            out.records
+                .iter()
+                .filter(|(_, r)| matches!(r, Record::Event(e) if e.kind == "implausible_state"))
+                .count()
+        };
+        assert_eq!(said(&out), 1);
+        n.on_message(0.04, &from(1), &at(1040, -4.0), &mut out);
+        assert_eq!(said(&out), 1, "a run of rejections is logged once");
+        // And the real stream goes on being taken
+        n.on_message(0.06, &from(1), &at(1060, -1.0), &mut out);
+        assert_eq!(n.autopilot().vehicle.t_pos_s, 1.06);
+    }
+
+    #[test]
+    fn given_a_refusal_before_the_handshake_then_the_mission_ends_with_the_reason_and_not_later() {
+        let mut n = node(TimeBase::Lockstep);
+        let mut out = NodeOutput::default();
+        assert!(n.before_handshake());
+        assert!(n.refuse_flight(0.1, "two addresses claim the autopilot".into(), &mut out));
+        assert!(n.is_done());
+        assert_eq!(
+            n.status().end,
+            Some(MissionEnd::HandshakeFailed {
+                reason: "two addresses claim the autopilot".into()
+            })
+        );
+        assert!(out
+            .records
+            .iter()
+            .any(|(_, r)| matches!(r, Record::Event(e) if e.kind == "source_conflict")));
+        // A done node refuses nothing more.
+        assert!(!n.refuse_flight(0.2, "again".into(), &mut out));
     }
 }
