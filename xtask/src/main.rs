@@ -55,8 +55,13 @@ fn main() -> ExitCode {
 }
 
 fn root() -> PathBuf {
-    // xtask/ lives directly under the workspace root.
-    Path::new(env!("CARGO_MANIFEST_DIR"))
+    // xtask/ lives directly under the workspace root. `cargo run` (the `cargo xtask` alias) sets
+    // CARGO_MANIFEST_DIR for the process too: prefer it to the path compiled in, which is another
+    // checkout's when two checkouts share a target directory and cargo reuses the binary.
+    let manifest = std::env::var_os("CARGO_MANIFEST_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")));
+    manifest
         .parent()
         .map(Path::to_path_buf)
         .unwrap_or_else(|| PathBuf::from("."))
