@@ -1163,6 +1163,26 @@ fn assert_log_complete_or_short(path: &Path) {
     );
 }
 
+/// A socket standing in for the simulator's GCS peer (5 ms reads), and its port.
+fn gcs_listener() -> (UdpSocket, u16) {
+    let gcs = UdpSocket::bind("127.0.0.1:0").expect("gcs socket");
+    gcs.set_read_timeout(Some(Duration::from_millis(5)))
+        .expect("timeout");
+    let port = gcs.local_addr().expect("gcs addr").port();
+    (gcs, port)
+}
+
+/// Whether the simulator says landed; if so, the app's report says so too and its log is
+/// complete (asserted).
+fn landed_with_log(outcome: &Value, report: &Value, log: &Path) -> bool {
+    if outcome["outcome"] != "landed" {
+        return false;
+    }
+    assert_eq!(end_kind(report), "landed", "report: {report}");
+    assert_log_complete(log);
+    true
+}
+
 /// Given a flight with the simulator's GCS link on, when a third socket repeats the vehicle's
 /// own LOCAL_POSITION_NED (read on the GCS link) 3 m higher, with the autopilot's system id,
 /// at 100 Hz from the arming on, then the app does not fly on it (every one counted as
@@ -1172,10 +1192,7 @@ fn given_a_state_spoof_from_another_address_when_flying_then_ignored_and_it_land
     let _g = one_at_a_time();
     let mut misses = Vec::new();
     for seed in LANDING_SEEDS {
-        let gcs = UdpSocket::bind("127.0.0.1:0").expect("gcs socket");
-        gcs.set_read_timeout(Some(Duration::from_millis(5)))
-            .expect("timeout");
-        let gcs_port = gcs.local_addr().expect("gcs addr").port();
+        let (gcs, gcs_port) = gcs_listener();
         let CameraFlight {
             sim,
             app,
@@ -1238,9 +1255,7 @@ fn given_a_state_spoof_from_another_address_when_flying_then_ignored_and_it_land
             outcome["crash_reason"], "Ground",
             "flew into the ground: {outcome}"
         );
-        if outcome["outcome"] == "landed" {
-            assert_eq!(end_kind(&report), "landed", "report: {report}");
-            assert_log_complete(&log);
+        if landed_with_log(&outcome, &report, &log) {
             return;
         }
         misses.push(format!("seed {seed}: {outcome}"));
@@ -1514,9 +1529,7 @@ fn given_a_camera_stream_that_drops_then_the_app_reopens_it_and_lands() {
                 .any(|(k, m)| k == "camera_open" && m.contains("open again")),
             "{ev:?}"
         );
-        if outcome["outcome"] == "landed" {
-            assert_eq!(end_kind(&report), "landed", "report: {report}");
-            assert_log_complete(&log);
+        if landed_with_log(&outcome, &report, &log) {
             return;
         }
         misses.push(format!("seed {seed}: {outcome}"));
@@ -1534,10 +1547,7 @@ fn given_a_forged_takeover_and_ground_vehicle_fixes_from_another_address_then_ig
     let _g = one_at_a_time();
     let mut misses = Vec::new();
     for seed in LANDING_SEEDS {
-        let gcs = UdpSocket::bind("127.0.0.1:0").expect("gcs socket");
-        gcs.set_read_timeout(Some(Duration::from_millis(5)))
-            .expect("timeout");
-        let gcs_port = gcs.local_addr().expect("gcs addr").port();
+        let (gcs, gcs_port) = gcs_listener();
         let CameraFlight {
             sim,
             app,
@@ -1622,9 +1632,7 @@ fn given_a_forged_takeover_and_ground_vehicle_fixes_from_another_address_then_ig
             spoofed <= sent && spoofed + 3 >= sent && spoofed >= 10,
             "sent {sent}, spoofed {spoofed}: {report}"
         );
-        if outcome["outcome"] == "landed" {
-            assert_eq!(end_kind(&report), "landed", "report: {report}");
-            assert_log_complete(&log);
+        if landed_with_log(&outcome, &report, &log) {
             return;
         }
         misses.push(format!("seed {seed}: {outcome}"));

@@ -379,23 +379,25 @@ mod tests {
         assert_eq!(out.s_ned_mps, Vector3::zeros());
     }
 
+    /// At rest `e` north of a hold at 1 m, no wind model, no tilt limit, no adaptation.
+    fn at_rest_north_of_hold(e: f64) -> BlscInput {
+        BlscInput {
+            p_ned_m: Vector3::new(e, 0.0, -1.0),
+            v_ned_mps: Vector3::zeros(),
+            reference: hold(Vector3::new(0.0, 0.0, -1.0)),
+            platform: None,
+            max_tilt_rad: None,
+            adapt: Adapt::Off,
+            yaw_sp_rad: 0.0,
+        }
+    }
+
     #[test]
     fn given_error_then_command_opposes_it_with_gain_k_over_phi_inside_layer() {
         let p = params();
         let mut c = Blsc::with_variant(&p, ControllerVariant::Standard).unwrap();
         let e = 0.01; // inside the layer: s = λ e = 0.02 < Φ
-        let out = c.update(
-            0.0,
-            &BlscInput {
-                p_ned_m: Vector3::new(e, 0.0, -1.0),
-                v_ned_mps: Vector3::zeros(),
-                reference: hold(Vector3::new(0.0, 0.0, -1.0)),
-                platform: None,
-                max_tilt_rad: None,
-                adapt: Adapt::Off,
-                yaw_sp_rad: 0.0,
-            },
-        );
+        let out = c.update(0.0, &at_rest_north_of_hold(e));
         let k = p.control.eta_xy_mps2; // no speed: F̄ = 0
         let want = -k * p.control.lambda_xy_per_s * e / p.control.phi_xy_mps;
         assert!(
@@ -413,20 +415,9 @@ mod tests {
         p.control.eta_xy_mps2 = 3.0;
         p.control.layer_gain_max_xy_per_s = 4.0;
         let mut c = Blsc::with_variant(&p, ControllerVariant::Standard).unwrap();
-        let e = 0.01; // s = λ e = 0.02 m/s, inside either layer
-                      // When the vehicle is e north of its reference
-        let out = c.update(
-            0.0,
-            &BlscInput {
-                p_ned_m: Vector3::new(e, 0.0, -1.0),
-                v_ned_mps: Vector3::zeros(),
-                reference: hold(Vector3::new(0.0, 0.0, -1.0)),
-                platform: None,
-                max_tilt_rad: None,
-                adapt: Adapt::Off,
-                yaw_sp_rad: 0.0,
-            },
-        );
+        // When the vehicle is e north of its reference (s = λ e = 0.02 m/s, inside either layer)
+        let e = 0.01;
+        let out = c.update(0.0, &at_rest_north_of_hold(e));
         // Then Φ = K / 4 = 0.75 m/s (not 0.3) and the command is −β s: a slope of 4, not 10
         let s_x = p.control.lambda_xy_per_s * e;
         assert!((c.status().phi_ned_mps[0] - 0.75).abs() < 1e-12);
