@@ -601,8 +601,7 @@ impl Lander {
         if dt_s >= f.end_track_s {
             return None;
         }
-        let h = pf.state.heading_unit();
-        let r_ne = h * a.xy_plat_m.x + nalgebra::Vector2::new(-h.y, h.x) * a.xy_plat_m.y;
+        let r_ne = DeckBox::platform_xy_to_ne_m(&pf.state, &a.xy_plat_m);
         let p_ne = pf.state.p_ne_m + r_ne;
         let w = pf.state.yaw_rate_radps;
         let v_ne = pf.state.v_ne_mps() + nalgebra::Vector2::new(-w * r_ne.y, w * r_ne.x);

@@ -136,6 +136,13 @@ impl DeckBox {
         Vector2::new(h.dot(&d), -h.y * d.x + h.x * d.y)
     }
 
+    /// The inverse of [`Self::platform_xy_m`]: a platform-frame (x, y) as a horizontal NED
+    /// offset from P (north, east), m.
+    pub fn platform_xy_to_ne_m(platform: &PlatformState, xy_plat_m: &Vector2<f64>) -> Vector2<f64> {
+        let h = platform.heading_unit();
+        h * xy_plat_m.x + Vector2::new(-h.y, h.x) * xy_plat_m.y
+    }
+
     /// Horizontal distance of a NED position from the box (0 inside), m.
     pub fn distance_m(&self, platform: &PlatformState, p_ned_m: &Vector3<f64>) -> f64 {
         let r = Self::platform_xy_m(platform, p_ned_m);

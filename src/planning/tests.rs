@@ -782,3 +782,23 @@ fn given_a_fast_platform_when_landing_planned_then_the_plan_ends_on_the_touchdow
     );
     assert!((end.v_ned_mps.x - 5.0).abs() < 1e-6);
 }
+
+#[test]
+fn given_a_platform_frame_point_when_mapped_to_ned_and_back_then_it_is_the_same_point() {
+    // Given a platform heading 30 deg east of north at (10, -4)
+    let pf = crate::estimation::PlatformState {
+        p_ne_m: nalgebra::Vector2::new(10.0, -4.0),
+        speed_mps: 2.0,
+        heading_rad: 30f64.to_radians(),
+        yaw_rate_radps: 0.1,
+    };
+    let xy = nalgebra::Vector2::new(-0.4, 0.1);
+    // When (x, y) = (-0.4, 0.1) is mapped to NED and back
+    let ne = pf.p_ne_m + crate::planning::DeckBox::platform_xy_to_ne_m(&pf, &xy);
+    let back =
+        crate::planning::DeckBox::platform_xy_m(&pf, &nalgebra::Vector3::new(ne.x, ne.y, 0.0));
+    // Then it is the same point, and x runs along the heading: 0.4 m behind P
+    assert!((back - xy).norm() < 1e-12, "{back}");
+    let h = pf.heading_unit();
+    assert!(((ne - pf.p_ne_m).dot(&h) + 0.4).abs() < 1e-12);
+}
