@@ -452,6 +452,7 @@ impl Lander {
                 }
                 let clearance_m = self.params.planner.plate_clearance_m;
                 let brake_mps2 = self.params.planner.a_max_mps2;
+                let lag_s = self.params.control.attitude_lag_s;
                 self.planner
                     .trajectory()
                     .and_then(|t| t.sample(now_s))
@@ -462,7 +463,14 @@ impl Lander {
                     })
                     .map(|r| match (fsm_out.state, platform.as_ref()) {
                         (FlightState::Landing, Some(pf)) => {
-                            let r = plate_guard(r, &v.p_ned_m, &pf.state, clearance_m, brake_mps2);
+                            let r = plate_guard(
+                                r,
+                                &v.p_ned_m,
+                                &pf.state,
+                                clearance_m,
+                                brake_mps2,
+                                lag_s,
+                            );
                             if deck_clear == Some(true) {
                                 r
                             } else {
@@ -513,6 +521,7 @@ impl Lander {
                 yaw_sp_rad: yaw,
                 max_tilt_rad,
                 adapt,
+                q_ned_frd: Some(v.q_ned_frd),
             },
         );
         out.command = LanderCommand::Setpoint(control.setpoint);
@@ -700,8 +709,10 @@ impl Lander {
 /// Landing: keeps the reference `clearance_m` behind the vertical plate while the vehicle is
 /// behind it. With P the plate's base point, h the heading unit and v_P the platform velocity,
 /// the reference's x = h · (p_ref − P) is clamped to −clearance and its forward velocity
-/// relative to the platform, u = h · (v_ref − v_P), to √(2 a_b g) with g = −clearance − x the gap
-/// left and a_b = `brake_mps2` (a stop at the line at that deceleration); where u is capped the
+/// relative to the platform, u = h · (v_ref − v_P), to u_cap = a_b (√(τ² + 2 g / a_b) − τ) with
+/// g = −clearance − x the gap left, a_b = `brake_mps2` and τ = `lag_s` (the speed from which
+/// u τ + u² / (2 a_b) = g: a stop at the line at that deceleration, begun after the autopilot's
+/// tilt lag; τ = 0 gives √(2 a_b g)); where u is capped the
 /// forward acceleration h · a_ref is cut to at most zero. A plan that cannot stop at the
 /// touchdown point (started too fast after a lag in the wind: a jerk-limited overshoot) would
 /// otherwise lead the vehicle into the plate. A vehicle ahead of the plate (x ≥ 0) is left
@@ -712,6 +723,7 @@ pub fn plate_guard(
     platform: &crate::estimation::PlatformState,
     clearance_m: f64,
     brake_mps2: f64,
+    lag_s: f64,
 ) -> Reference {
     let h2 = platform.heading_unit();
     let h = Vector3::new(h2.x, h2.y, 0.0);
@@ -724,7 +736,13 @@ pub fn plate_guard(
     let gap_m = (-clearance_m - x_of(&r.p_ned_m)).max(0.0);
     let v_p = platform.v_ne_mps();
     let u = h.dot(&(r.v_ned_mps - Vector3::new(v_p.x, v_p.y, 0.0)));
-    let u_cap = (2.0 * brake_mps2.max(0.0) * gap_m).sqrt();
+    let a_b = brake_mps2.max(0.0);
+    let tau = lag_s.max(0.0);
+    let u_cap = if a_b > 0.0 {
+        a_b * ((tau * tau + 2.0 * gap_m / a_b).sqrt() - tau)
+    } else {
+        0.0
+    };
     if excess_m <= 0.0 && u <= u_cap {
         return r;
     }
@@ -852,7 +870,7 @@ mod tests {
         };
         let behind = Vector3::new(10.0, -0.6, -0.5);
         // When guarded with a 0.22 m clearance, the vehicle behind the plate
-        let g = plate_guard(r, &behind, &pf, 0.22, 4.0);
+        let g = plate_guard(r, &behind, &pf, 0.22, 4.0, 0.0);
         // Then 0.22 m behind, at the platform's speed forward, no forward acceleration, the
         // other components kept
         assert!((g.p_ned_m - Vector3::new(10.02, -0.22, -0.5)).norm() < 1e-12);
@@ -865,7 +883,7 @@ mod tests {
             v_ned_mps: Vector3::new(0.0, 8.0, 0.0),
             ..r
         };
-        let g = plate_guard(fast, &behind, &pf, 0.22, 4.0);
+        let g = plate_guard(fast, &behind, &pf, 0.22, 4.0, 0.0);
         assert!((g.v_ned_mps.y - 7.0).abs() < 1e-9, "{}", g.v_ned_mps.y);
         assert_eq!(g.p_ned_m, fast.p_ned_m);
         assert_eq!(g.a_ned_mps2.y, 0.0);
@@ -875,11 +893,18 @@ mod tests {
             v_ned_mps: Vector3::new(0.0, 6.5, 0.0),
             ..r
         };
-        assert_eq!(plate_guard(back, &behind, &pf, 0.22, 4.0), back);
+        assert_eq!(plate_guard(back, &behind, &pf, 0.22, 4.0, 0.0), back);
         assert_eq!(
-            plate_guard(r, &Vector3::new(10.0, 0.5, -0.5), &pf, 0.22, 4.0),
+            plate_guard(r, &Vector3::new(10.0, 0.5, -0.5), &pf, 0.22, 4.0, 0.0),
             r
         );
+        // With the autopilot's 0.15 s tilt lag, 0.5 m behind the line: the stop begins 0.15 s
+        // late, u = 4 (sqrt(0.15^2 + 2 x 0.5 / 4) - 0.15) = 1.488 m/s, and u 0.15 + u^2 / 8 is
+        // the gap
+        let g = plate_guard(fast, &behind, &pf, 0.22, 4.0, 0.15);
+        let u = g.v_ned_mps.y - 5.0;
+        assert!((u - 1.4881).abs() < 1e-3, "{u}");
+        assert!((u * 0.15 + u * u / 8.0 - 0.5).abs() < 1e-9);
     }
 
     #[test]
@@ -977,8 +1002,8 @@ mod tests {
 
     /// Flies `params` on a point mass with GPS-like (2 Hz) and vision-like (30 Hz, within
     /// 3.5 m behind the plate) measurements of a static platform, in the drag of the app's own
-    /// wind model, until the motors stop or 40 s; records the FSM states and the accepted plan
-    /// modes.
+    /// wind model, its thrust tilted with an attitude lag, until the motors stop or 40 s;
+    /// records the FSM states and the accepted plan modes.
     fn fly_static_mission(params: &Params) -> Mission {
         let mut modes: Vec<PlanMode> = vec![];
         let mut lander = Lander::new(params).unwrap();
@@ -990,6 +1015,11 @@ mod tests {
             yaw_rate_radps: 0.0,
         };
         let (mut p, mut v) = (Vector3::new(-1.0, 1.0, 0.0), Vector3::zeros());
+        // The "autopilot" tilts the thrust with PX4's first-order lag (MC_ROLL_P 6.5): the
+        // point mass flies the lagged specific force, and its attitude is the measured one.
+        let mut q = UnitQuaternion::identity();
+        let mut f_lag: Option<Vector3<f64>> = None;
+        let tau_att_s = 1.0 / 6.5;
         let dt = 0.01;
         let mut t: f64 = 0.0;
         let mut states = vec![FlightState::StandBy];
@@ -1029,7 +1059,7 @@ mod tests {
                         t_s: t,
                         p_ned_m: p,
                         v_ned_mps: v,
-                        q_ned_frd: UnitQuaternion::identity(),
+                        q_ned_frd: q,
                     }),
                     measurements: &meas,
                     autopilot_landed: false,
@@ -1052,7 +1082,17 @@ mod tests {
                 // exact: the mission's logic is under test here, not the model's error).
                 LanderCommand::Setpoint(sp) => {
                     let drag = out.control.map_or(Vector3::zeros(), |c| c.f_hat_ned_mps2);
-                    step(&mut p, &mut v, &sp, b, dt, drag);
+                    let f_cmd = sp.q_ned_frd * Vector3::new(0.0, 0.0, -sp.thrust_norm * b);
+                    let f = f_lag.map_or(f_cmd, |f| f + (f_cmd - f) * (dt / tau_att_s));
+                    f_lag = Some(f);
+                    q = UnitQuaternion::rotation_between(&-Vector3::z(), &f)
+                        .unwrap_or_else(UnitQuaternion::identity);
+                    let lagged = AttitudeSetpoint {
+                        q_ned_frd: q,
+                        thrust_norm: f.norm() / b,
+                        ..sp
+                    };
+                    step(&mut p, &mut v, &lagged, b, dt, drag);
                 }
                 LanderCommand::MotorsOff => break,
                 LanderCommand::HandBack => panic!("failsafe: {:?}", out.transition),

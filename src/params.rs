@@ -198,6 +198,10 @@ pub struct ControlParams {
     pub layer_gain_max_xy_per_s: f64,
     /// The same for the vertical axis, 1/s.
     pub layer_gain_max_z_per_s: f64,
+    /// Time constant of the autopilot's tilt response, s (about 1 / MC_ROLL_P plus its rate
+    /// loop): the horizontal sliding variable is taken on the state this far ahead, predicted
+    /// with the measured attitude (0 = off, the paper's law on the measured state).
+    pub attitude_lag_s: f64,
     /// Sliding-condition margin eta, horizontal axes, m/s².
     pub eta_xy_mps2: f64,
     /// Sliding-condition margin eta, vertical axis, m/s².
@@ -889,6 +893,7 @@ impl Params {
             c.layer_gain_max_z_per_s,
             1000.0,
         )?;
+        nonneg("control.attitude_lag_s", c.attitude_lag_s, 0.5)?;
         pos("control.eta_xy_mps2", c.eta_xy_mps2, 20.0)?;
         pos("control.eta_z_mps2", c.eta_z_mps2, 20.0)?;
         pos("control.k_max_mps2", c.k_max_mps2, 50.0)?;

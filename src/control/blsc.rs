@@ -25,7 +25,7 @@ use super::attitude::{AttitudeMapper, AttitudeSetpoint};
 use super::wind::{WindModel, WindSample};
 use crate::estimation::PlatformState;
 use crate::params::{ControlParams, ControllerVariant, Params, GRAVITY_MPS2};
-use nalgebra::Vector3;
+use nalgebra::{UnitQuaternion, Vector3};
 use serde::Serialize;
 
 /// Desired state from the planner's trajectory.
@@ -56,6 +56,9 @@ pub struct BlscInput {
     pub max_tilt_rad: Option<f64>,
     /// How the vertical disturbance estimate may adapt this tick.
     pub adapt: Adapt,
+    /// The measured attitude (FRD → NED), for the attitude-lag prediction; `None`: the law
+    /// runs on the measured state.
+    pub q_ned_frd: Option<UnitQuaternion<f64>>,
 }
 
 /// When the vertical disturbance estimate d̂ adapts.
@@ -148,6 +151,8 @@ pub struct Blsc {
     adapt_gain_xy: f64,
     adapt_max_xy: f64,
     d_hat_xy: nalgebra::Vector2<f64>,
+    attitude_lag_s: f64,
+    last_thrust_mps2: Option<f64>,
     last_now_s: Option<f64>,
     status: BlscStatus,
 }
@@ -189,6 +194,8 @@ impl Blsc {
             adapt_gain_xy: c.disturbance_adapt_gain_xy_per_s,
             adapt_max_xy: c.disturbance_adapt_max_xy_mps2,
             d_hat_xy: nalgebra::Vector2::zeros(),
+            attitude_lag_s: c.attitude_lag_s,
+            last_thrust_mps2: None,
             last_now_s: None,
             status: BlscStatus {
                 turbulent: variant == ControllerVariant::Turbulent,
@@ -236,6 +243,7 @@ impl Blsc {
     pub fn reset(&mut self) {
         self.d_hat_z = 0.0;
         self.d_hat_xy = nalgebra::Vector2::zeros();
+        self.last_thrust_mps2 = None;
         self.last_now_s = None;
         self.status = BlscStatus {
             turbulent: self.variant == ControllerVariant::Turbulent,
@@ -262,11 +270,19 @@ impl Blsc {
     /// One control tick at `now_s`. The law is static but for the vertical estimate d̂:
     /// a_z gets −d̂, and while `input.adapt`, ḋ̂ = γ s_z (the adaptive sliding law: with
     /// V = ½ s² + ½ γ⁻¹ (Δ − d̂)², V̇ = −K s sat(s/Φ) ≤ 0 for a constant Δ), bounded to ±d̂_max.
+    ///
+    /// Attitude lag (`control.attitude_lag_s` = τ > 0, with a measured attitude): the autopilot
+    /// tilts the thrust with a first-order lag, ȧ_T = (a_T,cmd − a_T) / τ, which the law's
+    /// double-integrator model lacks (at 6 1/s it costs the loop some 40° of phase margin and
+    /// it limit-cycles by the deck). The horizontal errors are taken on the state τ ahead,
+    /// ê_p = e_p + τ e_v and ê_v = e_v + τ (â − a_ref), with â = q (0, 0, −T) + f̂ + g the
+    /// acceleration of the measured attitude at the last commanded specific thrust T. Then
+    /// d(ê_v)/dt = a_T,cmd + f − a_ref (+ τ ḟ): the lead state is the undelayed double
+    /// integrator the law is designed for.
     pub fn update(&mut self, now_s: f64, input: &BlscInput) -> BlscOutput {
         let r = &input.reference;
-        let e_p = input.p_ned_m - r.p_ned_m;
-        let e_v = input.v_ned_mps - r.v_ned_mps;
-        let s = e_v + self.lambda.component_mul(&e_p);
+        let mut e_p = input.p_ned_m - r.p_ned_m;
+        let mut e_v = input.v_ned_mps - r.v_ned_mps;
         let (wind, v_air) = match (self.variant, input.platform) {
             (ControllerVariant::Turbulent, Some(pf)) => {
                 let w = self.wind.sample(&input.p_ned_m, &pf);
@@ -283,12 +299,25 @@ impl Blsc {
             ),
         };
         let (f_hat, f_bar) = self.drag_and_bound(&v_air, wind.sigma_mps, &wind.u_w_ned);
+        let dt = self.last_now_s.map_or(0.0, |t| (now_s - t).clamp(0.0, 0.1));
+        self.last_now_s = Some(now_s);
+        if let (true, Some(q), Some(thrust)) = (
+            self.attitude_lag_s > 0.0,
+            input.q_ned_frd,
+            self.last_thrust_mps2,
+        ) {
+            let tau = self.attitude_lag_s;
+            let a_hat = q * Vector3::new(0.0, 0.0, -thrust) + f_hat;
+            for i in 0..2 {
+                e_p[i] += tau * e_v[i];
+                e_v[i] += tau * (a_hat[i] - r.a_ned_mps2[i]);
+            }
+        }
+        let s = e_v + self.lambda.component_mul(&e_p);
         let k = (f_bar + self.eta).map(|x| x.min(self.k_max));
         // Balance condition: Φ ≥ K / β, so that K sat(s/Φ) never has a slope above β.
         let phi = self.phi.sup(&k.component_div(&self.layer_gain_max));
         let sat = s.component_div(&phi).map(|x| x.clamp(-1.0, 1.0));
-        let dt = self.last_now_s.map_or(0.0, |t| (now_s - t).clamp(0.0, 0.1));
-        self.last_now_s = Some(now_s);
         let adapt = match input.adapt {
             Adapt::Off => false,
             Adapt::Full => true,
@@ -314,6 +343,7 @@ impl Blsc {
         let setpoint = self
             .mapper
             .map_with_tilt(&f_thrust, input.yaw_sp_rad, input.max_tilt_rad);
+        self.last_thrust_mps2 = Some(setpoint.f_ned_mps2.norm());
         self.status.ticks += 1;
         if (0..3).any(|i| s[i].abs() > phi[i]) {
             self.status.outside_layer_ticks += 1;
@@ -372,6 +402,7 @@ mod tests {
                 max_tilt_rad: None,
                 adapt: Adapt::Off,
                 yaw_sp_rad: 0.0,
+                q_ned_frd: None,
             },
         );
         assert!((out.setpoint.thrust_norm - p.vehicle.hover_thrust_norm).abs() < 1e-12);
@@ -389,6 +420,7 @@ mod tests {
             max_tilt_rad: None,
             adapt: Adapt::Off,
             yaw_sp_rad: 0.0,
+            q_ned_frd: None,
         }
     }
 
@@ -452,6 +484,7 @@ mod tests {
             yaw_sp_rad: 0.0,
             max_tilt_rad: None,
             adapt: Adapt::Off,
+            q_ned_frd: None,
         };
         let a = turb.update(0.0, &input);
         let b = std_.update(0.0, &input);
@@ -530,6 +563,7 @@ mod tests {
                     max_tilt_rad: None,
                     adapt: Adapt::Off,
                     yaw_sp_rad: 0.0,
+                    q_ned_frd: None,
                 },
             );
             if t > 1.0 {
@@ -617,6 +651,7 @@ mod tests {
                     yaw_sp_rad: 0.0,
                     max_tilt_rad: None,
                     adapt,
+                    q_ned_frd: None,
                 },
             );
             let az = GRAVITY_MPS2 - out.setpoint.thrust_norm * b_params * scale(t);
@@ -679,6 +714,7 @@ mod tests {
             yaw_sp_rad: 0.0,
             max_tilt_rad: None,
             adapt: Adapt::MoreThrustOnly,
+            q_ned_frd: None,
         };
         // The reference above the vehicle (it cannot follow): d̂ grows (more thrust)
         for k in 0..100 {
@@ -691,5 +727,83 @@ mod tests {
             c.update(f64::from(k) * 0.01, &input(0.5));
         }
         assert_eq!(c.status().d_hat_z_mps2, grown);
+    }
+
+    /// Closed loop on the north axis: the autopilot tilts the thrust with a first-order lag of
+    /// 0.2 s (PX4's default MC_PITCH_P 6.5 and its rate loop), the telemetry arrives 50 ms late;
+    /// the vehicle starts 0.4 m south of a hold. Returns (overshoot past the hold, m; RMS error
+    /// after 2 s, m).
+    fn lagged_step(attitude_lag_s: f64) -> (f64, f64) {
+        lagged_step_with(attitude_lag_s, 0.2)
+    }
+
+    /// [`lagged_step`] with the autopilot's true tilt lag `tau_true` s.
+    fn lagged_step_with(attitude_lag_s: f64, tau_true: f64) -> (f64, f64) {
+        let mut p = params();
+        p.control.attitude_lag_s = attitude_lag_s;
+        p.control.eta_xy_mps2 = 3.0; // K / Φ at the 6 1/s cap, as by the deck
+        let mut c = Blsc::with_variant(&p, ControllerVariant::Standard).unwrap();
+        let (dt, delay_ticks) = (0.01, 5);
+        let (mut x, mut v, mut a_t) = (-0.4, 0.0, 0.0);
+        let mut seen = std::collections::VecDeque::from(vec![(x, v, a_t); delay_ticks]);
+        let (mut overshoot, mut sq, mut n) = (0.0_f64, 0.0, 0);
+        for k in 0..400 {
+            let (xm, vm, am) = seen[0];
+            // The attitude that tilts the thrust to a_t north while holding height.
+            let f = Vector3::new(am, 0.0, -GRAVITY_MPS2);
+            let q = UnitQuaternion::rotation_between(&-Vector3::z(), &f.normalize());
+            let out = c.update(
+                f64::from(k) * dt,
+                &BlscInput {
+                    p_ned_m: Vector3::new(xm, 0.0, -1.0),
+                    v_ned_mps: Vector3::new(vm, 0.0, 0.0),
+                    reference: hold(Vector3::new(0.0, 0.0, -1.0)),
+                    platform: None,
+                    yaw_sp_rad: 0.0,
+                    max_tilt_rad: None,
+                    adapt: Adapt::Off,
+                    q_ned_frd: q,
+                },
+            );
+            a_t += (out.setpoint.f_ned_mps2.x - a_t) * dt / tau_true;
+            v += a_t * dt;
+            x += v * dt;
+            seen.pop_front();
+            seen.push_back((x, v, a_t));
+            overshoot = overshoot.max(x);
+            if k >= 200 {
+                sq += x * x;
+                n += 1;
+            }
+        }
+        (overshoot, (sq / f64::from(n)).sqrt())
+    }
+
+    #[test]
+    fn given_the_autopilots_attitude_lag_then_the_lead_state_law_damps_the_step() {
+        // Given the autopilot's 0.2 s tilt lag and 50 ms of telemetry delay, at the 6 1/s
+        // layer slope used by the deck
+        // When the law runs on the measured state (attitude_lag_s = 0, the paper's) and on the
+        // state 0.2 s ahead
+        let (over_plain, rms_plain) = lagged_step(0.0);
+        let (over_lead, rms_lead) = lagged_step(0.2);
+        // Then the plain law overshoots (9 mm) and rings (8 mm RMS after 2 s, from its
+        // switching term); the lead-state law settles without overshoot, at a fraction of it
+        assert!(over_plain > 0.005, "plain: overshoot {over_plain} m");
+        assert!(
+            over_lead < 0.1 * over_plain,
+            "overshoot {over_lead} vs {over_plain} m"
+        );
+        assert!(
+            rms_lead < 0.5 * rms_plain,
+            "rms {rms_lead} vs {rms_plain} m"
+        );
+        // And an autopilot four times faster than the 0.2 s assumed still settles
+        let (over_fast, rms_fast) = lagged_step_with(0.2, 0.05);
+        // (1 mm overshoot, 2 mm RMS after 2 s measured)
+        assert!(
+            over_fast < 0.02 && rms_fast < 0.01,
+            "{over_fast} m, {rms_fast} m"
+        );
     }
 }

@@ -128,6 +128,8 @@ pub struct TickSummary {
     pub vehicle_v_ned_mps: Option<Vector3<f64>>,
     /// The deck height the tick flew on (tag-measured, in the autopilot's frame), m.
     pub deck_height_m: f64,
+    /// The controller's internals this tick (none when it did not run).
+    pub control: Option<crate::control::blsc::BlscOutput>,
 }
 
 /// What the node asks of its shell (appended by every call; the shell drains it).
@@ -920,6 +922,7 @@ impl CompanionNode {
             vehicle_p_ned_m: vehicle.map(|v| v.p_ned_m),
             vehicle_v_ned_mps: vehicle.map(|v| v.v_ned_mps),
             deck_height_m: self.lander.deck().height_m(),
+            control: o.control,
         });
         if o.platform.is_some() {
             self.status.last_platform = o.platform;

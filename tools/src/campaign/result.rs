@@ -121,11 +121,23 @@ pub struct TraceRow {
     pub app_deck_height_m: f64,
     /// The deck's true height in the world frame, m.
     pub true_deck_height_m: f64,
+    /// The controller's commanded acceleration (gravity excluded), NED, m/s² (NaN when none).
+    pub a_cmd_ned_mps2: [f64; 3],
+    /// The controller's drag estimate f̂, NED, m/s² (NaN when none).
+    pub f_hat_ned_mps2: [f64; 3],
+    /// The controller's sliding variable s, NED, m/s (NaN when none).
+    pub s_ned_mps: [f64; 3],
+    /// The commanded tilt of the thrust axis, deg (NaN when none).
+    pub cmd_tilt_deg: f64,
+    /// The commanded collective thrust, normalised (NaN when none).
+    pub cmd_thrust_norm: f64,
+    /// The wind model's mean speed at the UAV, m/s (NaN when none).
+    pub wind_model_mps: f64,
 }
 
 impl TraceRow {
     /// CSV header matching [`TraceRow::csv`].
-    pub const CSV_HEADER: &'static str = "t_s,state,n_m,e_m,d_m,vn_mps,ve_mps,vd_mps,ref_n_m,ref_e_m,ref_d_m,est_n_m,est_e_m,est_speed_mps,est_heading_rad,true_n_m,true_e_m,true_speed_mps,true_heading_rad,vision_fused,tilt_deg,tgt_n_m,tgt_e_m,tgt_d_m,lead_s,steps,min_time,app_n_m,app_e_m,app_d_m,app_deck_h_m,true_deck_h_m,app_vn_mps,app_ve_mps,app_vd_mps";
+    pub const CSV_HEADER: &'static str = "t_s,state,n_m,e_m,d_m,vn_mps,ve_mps,vd_mps,ref_n_m,ref_e_m,ref_d_m,est_n_m,est_e_m,est_speed_mps,est_heading_rad,true_n_m,true_e_m,true_speed_mps,true_heading_rad,vision_fused,tilt_deg,tgt_n_m,tgt_e_m,tgt_d_m,lead_s,steps,min_time,app_n_m,app_e_m,app_d_m,app_deck_h_m,true_deck_h_m,app_vn_mps,app_ve_mps,app_vd_mps,acmd_n,acmd_e,acmd_d,fhat_n,fhat_e,fhat_d,s_n,s_e,s_d,cmd_tilt_deg,cmd_thrust,wind_model_mps";
 
     /// One CSV line (no newline).
     pub fn csv(&self) -> String {
@@ -151,6 +163,10 @@ impl TraceRow {
             .chain(&self.app_p_ned_m)
             .chain(&[self.app_deck_height_m, self.true_deck_height_m])
             .chain(&self.app_v_ned_mps)
+            .chain(&self.a_cmd_ned_mps2)
+            .chain(&self.f_hat_ned_mps2)
+            .chain(&self.s_ned_mps)
+            .chain(&[self.cmd_tilt_deg, self.cmd_thrust_norm, self.wind_model_mps])
         {
             v.push(format!("{x:.4}"));
         }

@@ -19,6 +19,7 @@ use super::pixels::OnDemand;
 use super::result::{
     PlatformTrace, ReplanTrace, RunOutcome, RunResult, SetpointHash, TraceRow, VisionTraceRow,
 };
+use dynland::control::blsc::BlscOutput;
 use dynland::estimation::wrap_pi;
 use dynland::fsm::FlightState;
 use dynland::lander::LanderError;
@@ -464,6 +465,9 @@ fn trace_tick(node: &CompanionNode, out: &NodeOutput, world: &World, now: f64, o
     };
     let q = world.quad_state();
     let p = world.platform_pose();
+    let ctl = out.tick.and_then(|t| t.control);
+    let v3 =
+        |f: fn(&BlscOutput) -> Vector3<f64>| ctl.as_ref().map_or([f64::NAN; 3], |c| f(c).into());
     obs.trace.push(TraceRow {
         t_s: now,
         state: state as u8,
@@ -486,6 +490,16 @@ fn trace_tick(node: &CompanionNode, out: &NodeOutput, world: &World, now: f64, o
         app_v_ned_mps: app_v,
         app_deck_height_m: app_deck,
         true_deck_height_m: -p.p_ned_m.z,
+        a_cmd_ned_mps2: v3(|c| c.a_cmd_ned_mps2),
+        f_hat_ned_mps2: v3(|c| c.f_hat_ned_mps2),
+        s_ned_mps: v3(|c| c.s_ned_mps),
+        cmd_tilt_deg: ctl.map_or(f64::NAN, |c| {
+            (c.setpoint.q_ned_frd * Vector3::z())
+                .angle(&Vector3::z())
+                .to_degrees()
+        }),
+        cmd_thrust_norm: ctl.map_or(f64::NAN, |c| c.setpoint.thrust_norm),
+        wind_model_mps: ctl.map_or(f64::NAN, |c| c.wind.v_w_ned_mps.norm()),
     });
 }
 
