@@ -489,6 +489,18 @@ pub struct AppParams {
     /// Plausible state: a jump whose samples agree with one another this long is the
     /// estimator's reset: taken before the flight (in flight the stale failsafe hands back), s.
     pub state_gate_persist_s: f64,
+    /// MAVLink 2 signing: the key file (one line: 64 hex digits, optionally after `hex:`, the
+    /// raw key; or a passphrase, optionally after `passphrase:`, whose SHA-256 is the key, as
+    /// MAVProxy's `signing setup`); empty: signing off. A relative path is taken from the
+    /// working directory. With a key the app signs everything it sends and ignores unsigned,
+    /// badly signed and replayed messages on every link ([`crate::node::signing`]).
+    pub signing_key_file: String,
+    /// MAVLink 2 signing: the link id in the app's signatures (0..=255).
+    pub signing_link_id: u8,
+    /// MAVLink 2 signing: where the last signing timestamp is kept across restarts (a decimal
+    /// number of 10 µs ticks since 2015-01-01 GMT, written ahead of use); empty: the key
+    /// file's path with `.timestamp` appended.
+    pub signing_timestamp_file: String,
 }
 
 /// The quadrotor's front camera: frame source, intrinsics, distortion and mount (paper II-E).
@@ -1314,6 +1326,20 @@ impl Params {
             10.0,
             false,
         )?;
+        if a.signing_key_file.is_empty() && !a.signing_timestamp_file.is_empty() {
+            return Err(invalid(
+                "app.signing_timestamp_file",
+                format!("\"{}\"", a.signing_timestamp_file),
+                "empty while app.signing_key_file is empty (signing off)",
+            ));
+        }
+        if !a.signing_key_file.is_empty() && a.signing_timestamp_file == a.signing_key_file {
+            return Err(invalid(
+                "app.signing_timestamp_file",
+                format!("\"{}\"", a.signing_timestamp_file),
+                "another file than app.signing_key_file (empty: the key file's path + .timestamp)",
+            ));
+        }
         if a.end_settle_s + a.end_rest_s >= a.disarm_timeout_s {
             return Err(invalid(
                 "app.disarm_timeout_s",

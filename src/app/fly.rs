@@ -14,9 +14,10 @@ use super::transport::{Link, LinkError, LinkUrl};
 use crate::lander::LanderError;
 use crate::log::records::Record;
 use crate::log::{FlightLog, LogError};
-use crate::node::link::{classify, LinkCounters, MavEncoder, Sender};
+use crate::node::link::{classify, InboundSigning, LinkCounters, MavEncoder, Sender};
 use crate::node::mission::MissionEnd;
 use crate::node::pins::{PeerSpec, PinVerdict, SourcePins};
+use crate::node::signing::{Signer, SigningMonitor, SigningVerifier, TimestampReserve};
 use crate::node::{CompanionNode, NodeLimits, NodeOutput, NodeStatus, StopRequest, TimeBase};
 use crate::params::{ControllerVariant, Params};
 use crate::vision::worker::{VisionEvent, VisionWorker};
@@ -118,6 +119,9 @@ pub enum AppError {
         /// Cause.
         message: String,
     },
+    /// MAVLink signing could not be set up (key or timestamp file).
+    #[error(transparent)]
+    Signing(#[from] super::signing::SigningSetupError),
     /// A link could not be opened.
     #[error("{which} link `{url}`: {message}")]
     Link {
@@ -147,6 +151,17 @@ struct Shell {
     /// The pinned sources of the autopilot's link and of the ground vehicle's own link.
     ap_pins: SourcePins,
     gv_pins: SourcePins,
+    /// MAVLink signing, when on.
+    signing: Option<ShellSigning>,
+}
+
+/// The shell's signing state: the rejection monitor and the persisted timestamp.
+struct ShellSigning {
+    monitor: SigningMonitor,
+    reserve: TimestampReserve,
+    timestamp_file: PathBuf,
+    key_file: String,
+    persist_failed: bool,
 }
 
 /// Which link messages came on.
@@ -197,12 +212,69 @@ impl Shell {
                     continue;
                 }
             }
+            if let (Some(sg), Sender::Autopilot) = (self.signing.as_mut(), sender) {
+                sg.monitor.on_autopilot_accepted();
+            }
             if let (Some(l), Some(addr), Sender::Autopilot) = (link.as_deref_mut(), from, sender) {
                 if l.peer().is_none() {
                     l.set_peer(addr);
                 }
             }
             self.node.on_message(local, &h, &m, &mut self.out);
+        }
+    }
+
+    /// Takes a link's signing rejections: a rate-limited `signing` event, and the refusal to
+    /// fly when the autopilot signs with another key.
+    fn signing_checks(&mut self, link: Option<&mut Link>) {
+        let local = self.local_s();
+        let Some(sg) = self.signing.as_mut() else {
+            return;
+        };
+        if let Some(s) = link.and_then(Link::signing_mut) {
+            for r in s.rejections.drain(..) {
+                sg.monitor.on_rejection(r);
+            }
+        }
+        let t = self.node.autopilot_time_s(local).unwrap_or(0.0);
+        if let Some(line) = sg.monitor.log_line(local) {
+            self.out.records.push((t, event("signing", line)));
+        }
+        if let Some(line) = sg.monitor.unsigned_warning() {
+            self.out.records.push((t, event("signing", line)));
+        }
+        if let Some(why) = sg.monitor.refusal(&sg.key_file) {
+            self.node.refuse_flight(local, why, &mut self.out);
+        }
+    }
+
+    /// Persists the signing timestamp ahead of use when due (see [`TimestampReserve`]).
+    fn persist_signing_timestamp(&mut self) {
+        let Some(sg) = self.signing.as_mut() else {
+            return;
+        };
+        let Some(next) = self.encoder.next_signing_ticks() else {
+            return;
+        };
+        if let Some(ticks) = sg.reserve.due(next) {
+            match super::signing::write_timestamp(&sg.timestamp_file, ticks) {
+                Ok(()) => sg.reserve.confirm(ticks),
+                Err(e) if !sg.persist_failed => {
+                    sg.persist_failed = true;
+                    let t = self.node.autopilot_time_s(self.t0.elapsed().as_secs_f64());
+                    self.out.records.push((
+                        t.unwrap_or(0.0),
+                        event(
+                            "signing",
+                            format!(
+                                "MAVLink signing: cannot persist the timestamp to `{}`: {e} (a restart within a minute may reuse timestamps)",
+                                sg.timestamp_file.display()
+                            ),
+                        ),
+                    ));
+                }
+                Err(_) => {}
+            }
         }
     }
 
@@ -259,6 +331,10 @@ impl Shell {
 
     /// Sends what the node asked, writes its records, shares poses and the clock offset.
     async fn drain(&mut self, link: &mut Link) {
+        if self.signing.is_some() {
+            self.encoder.set_signing_clock(super::signing::now_ticks());
+            self.persist_signing_timestamp();
+        }
         for msg in std::mem::take(&mut self.out.messages) {
             match self.encoder.encode(&msg) {
                 Ok(bytes) => match link.send(bytes).await {
@@ -412,10 +488,44 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
     };
     let log = FlightLog::create(&opts.log_path)?;
     let (ap_pins, gv_pins) = pins_for(&params, autopilot.url(), ground.as_ref().map(Link::url))?;
+    let (encoder, signing) = if params.app.signing_key_file.is_empty() {
+        (MavEncoder::new(params.app.own_sysid), None)
+    } else {
+        let setup = super::signing::load(
+            &params.app.signing_key_file,
+            &params.app.signing_timestamp_file,
+        )?;
+        let verifier =
+            || InboundSigning::new(SigningVerifier::new(setup.key.clone(), setup.start_ticks));
+        autopilot.set_signing(verifier());
+        if let Some(g) = ground.as_mut() {
+            g.set_signing(verifier());
+        }
+        let signer = Signer::new(
+            setup.key.clone(),
+            params.app.signing_link_id,
+            setup.start_ticks,
+        );
+        tracing::info!(
+            "MAVLink signing on: key from `{}`, timestamp kept in `{}`",
+            setup.key_file,
+            setup.timestamp_file.display()
+        );
+        (
+            MavEncoder::with_signer(params.app.own_sysid, signer),
+            Some(ShellSigning {
+                monitor: SigningMonitor::new(params.app.autopilot_sysid),
+                reserve: TimestampReserve::new(),
+                timestamp_file: setup.timestamp_file,
+                key_file: setup.key_file,
+                persist_failed: false,
+            }),
+        )
+    };
     let mut sh = Shell {
         node,
         out: NodeOutput::default(),
-        encoder: MavEncoder::new(params.app.own_sysid),
+        encoder,
         counters: LinkCounters::default(),
         t0,
         log,
@@ -425,7 +535,10 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
         gv_sysid: params.app.ground_vehicle_sysid,
         ap_pins,
         gv_pins,
+        signing,
     };
+    // The first reserve before anything is signed.
+    sh.persist_signing_timestamp();
     let period = Duration::from_secs_f64(1.0 / params.control.rate_hz);
     let mut tick = tokio::time::interval(period);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
@@ -442,6 +555,7 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
                 } else {
                     msgs.clear();
                 }
+                sh.signing_checks(Some(&mut autopilot));
             }
             r = recv_on(ground.as_mut(), &mut gv_msgs, &mut gv_counters) => {
                 if let Ok(from) = r {
@@ -455,6 +569,7 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
                 } else {
                     gv_msgs.clear();
                 }
+                sh.signing_checks(ground.as_mut());
             }
             _ = tick.tick() => sh.tick(),
             _ = log_flush.tick() => { let _ = sh.log.flush(); }
@@ -463,11 +578,24 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
         }
         sh.drain(&mut autopilot).await;
     }
+    // The last timestamp used (below the reserve persisted ahead; a restart starts 1 s above).
+    if let (Some(sg), Some(next)) = (sh.signing.as_ref(), sh.encoder.next_signing_ticks()) {
+        if let Err(e) = super::signing::write_timestamp(&sg.timestamp_file, next) {
+            tracing::warn!(
+                "MAVLink signing: cannot persist the timestamp to `{}`: {e}",
+                sg.timestamp_file.display()
+            );
+        }
+    }
     let status = sh.node.status().clone();
     let mut link = sh.counters;
     link.datagrams += gv_counters.datagrams;
     link.messages += gv_counters.messages;
     link.garbage_datagrams += gv_counters.garbage_datagrams;
+    link.unsigned_rejected += gv_counters.unsigned_rejected;
+    link.bad_signature += gv_counters.bad_signature;
+    link.replayed += gv_counters.replayed;
+    link.unsigned_allowed += gv_counters.unsigned_allowed;
     link.foreign = status.foreign_messages + gv_counters.foreign;
     let end = status
         .end

@@ -3,4 +3,5 @@
 //! drives is pure: [`crate::node::CompanionNode`].
 
 pub mod fly;
+pub mod signing;
 pub mod transport;

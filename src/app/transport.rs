@@ -14,7 +14,7 @@
 //! before a magic byte, a rejected candidate frame, a CRC-valid frame that did not decode).
 //! A read that only brings part of a frame is not garbage.
 
-use crate::node::link::{self, LinkCounters};
+use crate::node::link::{self, InboundSigning, LinkCounters};
 use mavlink::dialects::common::MavMessage;
 use mavlink::{MavHeader, MavlinkVersion, Message};
 use std::fmt;
@@ -343,7 +343,20 @@ impl StreamReassembler {
         out: &mut Vec<(MavHeader, MavMessage)>,
         counters: &mut LinkCounters,
     ) {
+        self.push_signed(bytes, out, counters, None)
+    }
+
+    /// [`Self::push`] with signing: each complete CRC-valid frame is judged by `signing`
+    /// first; refused frames are counted in their class and are not garbage.
+    pub fn push_signed(
+        &mut self,
+        bytes: &[u8],
+        out: &mut Vec<(MavHeader, MavMessage)>,
+        counters: &mut LinkCounters,
+        mut signing: Option<&mut InboundSigning>,
+    ) {
         counters.datagrams += 1;
+        let mut refused = 0usize;
         self.buf.extend_from_slice(bytes);
         let mut start = 0;
         let mut discarded = 0usize;
@@ -371,6 +384,13 @@ impl StreamReassembler {
                     payload,
                 } => {
                     let frame = &self.buf[start..start + len];
+                    if let Some(s) = signing.as_deref_mut() {
+                        if !s.judge(&raw_frame(version, frame), counters) {
+                            refused += 1;
+                            start += len;
+                            continue;
+                        }
+                    }
                     match MavMessage::parse(version, id, &frame[payload]) {
                         Ok(m) => {
                             out.push((header, m));
@@ -385,8 +405,26 @@ impl StreamReassembler {
         self.buf.drain(..start);
         counters.messages += parsed as u64;
         self.discarded_bytes += discarded as u64;
-        if parsed == 0 && discarded > 0 {
+        if parsed == 0 && refused == 0 && discarded > 0 {
             counters.garbage_datagrams += 1;
+        }
+    }
+}
+
+/// A complete frame's bytes as the mavlink crate's raw frame (for the verifier).
+fn raw_frame(version: MavlinkVersion, frame: &[u8]) -> mavlink::MAVLinkMessageRaw {
+    match version {
+        MavlinkVersion::V1 => {
+            let mut bytes = [0u8; mavlink::consts::v1::FRAME_SIZE];
+            let n = frame.len().min(bytes.len());
+            bytes[..n].copy_from_slice(&frame[..n]);
+            mavlink::MAVLinkMessageRaw::V1(mavlink::MAVLinkV1MessageRaw::from_bytes_unparsed(bytes))
+        }
+        MavlinkVersion::V2 => {
+            let mut bytes = [0u8; mavlink::consts::MAX_FRAME_SIZE];
+            let n = frame.len().min(bytes.len());
+            bytes[..n].copy_from_slice(&frame[..n]);
+            mavlink::MAVLinkMessageRaw::V2(mavlink::MAVLinkV2MessageRaw::from_bytes_unparsed(bytes))
         }
     }
 }
@@ -414,6 +452,7 @@ pub struct Link {
     url: LinkUrl,
     transport: Transport,
     dropped_without_peer: u64,
+    signing: Option<InboundSigning>,
 }
 
 impl fmt::Debug for Link {
@@ -472,7 +511,19 @@ impl Link {
             url: url.clone(),
             transport,
             dropped_without_peer: 0,
+            signing: None,
         })
+    }
+
+    /// Verifies every received frame with `signing` from now on (MAVLink 2 signing: only
+    /// accepted frames reach [`Self::recv`]'s `out`).
+    pub fn set_signing(&mut self, signing: InboundSigning) {
+        self.signing = Some(signing);
+    }
+
+    /// The signing state, if signing is on (its pending rejections to take).
+    pub fn signing_mut(&mut self) -> Option<&mut InboundSigning> {
+        self.signing.as_mut()
     }
 
     /// The URL the link was opened with.
@@ -494,13 +545,14 @@ impl Link {
         counters: &mut LinkCounters,
     ) -> Result<Option<SocketAddr>, LinkError> {
         let url = &self.url;
+        let signing = self.signing.as_mut();
         match &mut self.transport {
             Transport::Udp { socket, rx, .. } => {
                 let (n, from) = socket
                     .recv_from(rx)
                     .await
                     .map_err(|source| io_error(url, source))?;
-                link::parse_datagram(&rx[..n], out, counters);
+                link::parse_datagram_signed(&rx[..n], out, counters, signing);
                 Ok(Some(from))
             }
             Transport::Serial {
@@ -517,7 +569,7 @@ impl Link {
                         url: url.to_string(),
                     });
                 }
-                reassembler.push(&rx[..n], out, counters);
+                reassembler.push_signed(&rx[..n], out, counters, signing);
                 Ok(None)
             }
         }

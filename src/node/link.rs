@@ -1,11 +1,12 @@
 //! MAVLink 2 framing for the app's links, the messages the app sends, and the sender filter
 //! (pure: bytes in, messages out).
 
+use super::signing::{Rejection, Signer, SigningVerifier, Verdict};
 use crate::estimation::{MeasurementSource, PlatformMeasurement};
 use crate::geo::{Geodetic, LocalFrame};
 use crate::params::Params;
 use mavlink::dialects::common::{self as c, MavMessage};
-use mavlink::{MavHeader, MavlinkReader};
+use mavlink::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkReader, Message};
 use nalgebra::{Matrix2, Vector2};
 use serde::Serialize;
 use std::io::Cursor;
@@ -31,6 +32,86 @@ pub struct LinkCounters {
     pub sent: u64,
     /// Send errors.
     pub send_errors: u64,
+    /// Signing on: unsigned messages (MAVLink 1 included) ignored.
+    pub unsigned_rejected: u64,
+    /// Signing on: messages signed with another key (or altered) ignored.
+    pub bad_signature: u64,
+    /// Signing on: well-signed messages whose timestamp was not newer than their stream's
+    /// last one (or a new stream a minute old) ignored: replays.
+    pub replayed: u64,
+    /// Signing on: unsigned messages taken all the same (PX4's exceptions, RADIO_STATUS,
+    /// ADSB_VEHICLE, COLLISION: [`super::signing::UNSIGNED_ALLOWED_MSG_IDS`]).
+    pub unsigned_allowed: u64,
+}
+
+impl LinkCounters {
+    /// Counts one verdict of the verifier.
+    pub fn count_verdict(&mut self, v: Verdict) {
+        match v {
+            Verdict::Accepted => {}
+            Verdict::AcceptedUnsigned => self.unsigned_allowed += 1,
+            Verdict::Unsigned => self.unsigned_rejected += 1,
+            Verdict::BadSignature => self.bad_signature += 1,
+            Verdict::Replayed => self.replayed += 1,
+        }
+    }
+
+    /// Adds another link's counters.
+    pub fn add(&mut self, o: &LinkCounters) {
+        self.datagrams += o.datagrams;
+        self.messages += o.messages;
+        self.garbage_datagrams += o.garbage_datagrams;
+        self.foreign += o.foreign;
+        self.spoofed += o.spoofed;
+        self.sent += o.sent;
+        self.send_errors += o.send_errors;
+        self.unsigned_rejected += o.unsigned_rejected;
+        self.bad_signature += o.bad_signature;
+        self.replayed += o.replayed;
+        self.unsigned_allowed += o.unsigned_allowed;
+    }
+}
+
+/// The signing side of a receiving link: the verifier and the rejections it made since the
+/// caller last took them.
+#[derive(Debug, Clone)]
+pub struct InboundSigning {
+    /// The verifier.
+    pub verifier: SigningVerifier,
+    /// Rejections not yet taken (at most [`MAX_PENDING_REJECTIONS`] kept; the counters count
+    /// all).
+    pub rejections: Vec<Rejection>,
+}
+
+/// Rejections kept between two takes.
+pub const MAX_PENDING_REJECTIONS: usize = 256;
+
+impl InboundSigning {
+    /// Verifying with `verifier`.
+    pub fn new(verifier: SigningVerifier) -> Self {
+        Self {
+            verifier,
+            rejections: Vec::new(),
+        }
+    }
+
+    /// Judges one frame; counts it; keeps a rejection. Returns whether it goes on.
+    pub fn judge(&mut self, raw: &MAVLinkMessageRaw, counters: &mut LinkCounters) -> bool {
+        let v = match raw {
+            MAVLinkMessageRaw::V1(m) => self.verifier.verify_v1(u32::from(m.message_id())),
+            MAVLinkMessageRaw::V2(m) => self.verifier.verify(m),
+        };
+        counters.count_verdict(v);
+        if !v.accepted() && self.rejections.len() < MAX_PENDING_REJECTIONS {
+            self.rejections.push(Rejection {
+                system_id: raw.system_id(),
+                component_id: raw.component_id(),
+                msg_id: raw.message_id(),
+                verdict: v,
+            });
+        }
+        v.accepted()
+    }
 }
 
 /// Who sent a message.
@@ -50,24 +131,61 @@ pub fn parse_datagram(
     out: &mut Vec<(MavHeader, MavMessage)>,
     counters: &mut LinkCounters,
 ) {
+    parse_datagram_signed(bytes, out, counters, None)
+}
+
+/// [`parse_datagram`] with signing: with `signing`, every CRC-valid frame is judged by its
+/// verifier first and only accepted ones are parsed into `out` (refused ones are counted in
+/// their class, not as garbage: a datagram of refused frames is not a garbage one).
+pub fn parse_datagram_signed(
+    bytes: &[u8],
+    out: &mut Vec<(MavHeader, MavMessage)>,
+    counters: &mut LinkCounters,
+    mut signing: Option<&mut InboundSigning>,
+) {
     counters.datagrams += 1;
     let before = out.len();
+    let mut refused = 0usize;
     let mut reader = MavlinkReader::new(Cursor::new(bytes));
     // Every read consumes at least one byte, so the loop ends; the bound is a backstop.
     for _ in 0..=bytes.len() {
-        match reader.read_any_message::<MavMessage>() {
-            Ok(m) => {
-                counters.messages += 1;
-                out.push(m);
+        match reader.read_any_raw_message::<MavMessage>() {
+            Ok(raw) => {
+                if let Some(s) = signing.as_deref_mut() {
+                    if !s.judge(&raw, counters) {
+                        refused += 1;
+                        continue;
+                    }
+                }
+                if let Some(m) = decode_raw(&raw) {
+                    counters.messages += 1;
+                    out.push(m);
+                }
             }
             Err(mavlink::error::MessageReadError::Io(_)) => break,
             // The reader resynchronises on the next magic byte by itself.
             Err(_) => {}
         }
     }
-    if out.len() == before {
+    if out.len() == before && refused == 0 {
         counters.garbage_datagrams += 1;
     }
+}
+
+/// Header and message of a CRC-valid raw frame (None: a message that does not decode).
+pub fn decode_raw(raw: &MAVLinkMessageRaw) -> Option<(MavHeader, MavMessage)> {
+    let header = MavHeader {
+        system_id: raw.system_id(),
+        component_id: raw.component_id(),
+        sequence: raw.sequence(),
+    };
+    let version = match raw {
+        MAVLinkMessageRaw::V1(_) => mavlink::MavlinkVersion::V1,
+        MAVLinkMessageRaw::V2(_) => mavlink::MavlinkVersion::V2,
+    };
+    MavMessage::parse(version, raw.message_id(), raw.payload())
+        .ok()
+        .map(|m| (header, m))
 }
 
 /// Classifies a sender by system id.
@@ -99,11 +217,16 @@ pub fn encode(
 
 /// Encodes the app's outgoing messages as MAVLink 2 frames with its own sequence numbers (one
 /// per link direction; both shells use it).
+///
+/// With a [`Signer`] every frame is signed; its timestamp is the latest clock value given
+/// ([`Self::set_signing_clock`], 10 µs ticks since 2015) or the last one plus one tick.
 #[derive(Debug, Clone)]
 pub struct MavEncoder {
     own_sysid: u8,
     seq: u8,
     buf: Vec<u8>,
+    signer: Option<Signer>,
+    clock_ticks: u64,
 }
 
 impl MavEncoder {
@@ -113,13 +236,49 @@ impl MavEncoder {
             own_sysid,
             seq: 0,
             buf: Vec::with_capacity(300),
+            signer: None,
+            clock_ticks: 0,
         }
+    }
+
+    /// An encoder that signs every frame with `signer`.
+    pub fn with_signer(own_sysid: u8, signer: Signer) -> Self {
+        Self {
+            signer: Some(signer),
+            ..Self::new(own_sysid)
+        }
+    }
+
+    /// The signing clock now, ticks (10 µs since 2015-01-01 GMT); ignored without a signer.
+    pub fn set_signing_clock(&mut self, ticks: u64) {
+        self.clock_ticks = ticks;
+    }
+
+    /// The timestamp the next signed frame will carry at least (None: not signing).
+    pub fn next_signing_ticks(&self) -> Option<u64> {
+        self.signer
+            .as_ref()
+            .map(|s| s.next_ticks().max(self.clock_ticks))
     }
 
     /// The next frame: `msg` with the next sequence number (valid until the next call).
     pub fn encode(&mut self, msg: &MavMessage) -> Result<&[u8], mavlink::error::MessageWriteError> {
         self.seq = self.seq.wrapping_add(1);
-        encode(&mut self.buf, self.own_sysid, self.seq, msg)?;
+        match self.signer.as_mut() {
+            None => encode(&mut self.buf, self.own_sysid, self.seq, msg)?,
+            Some(signer) => {
+                let header = MavHeader {
+                    system_id: u32::from(self.own_sysid),
+                    component_id: OWN_COMPONENT_ID,
+                    sequence: self.seq,
+                };
+                let mut raw = MAVLinkV2MessageRaw::new();
+                raw.serialize_message_for_signing(header, msg);
+                signer.sign(&mut raw, self.clock_ticks);
+                self.buf.clear();
+                self.buf.extend_from_slice(raw.raw_bytes());
+            }
+        }
         Ok(&self.buf)
     }
 }

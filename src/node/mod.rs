@@ -26,6 +26,7 @@ pub mod mission;
 pub mod pins;
 pub mod plausibility;
 pub mod rates;
+pub mod signing;
 pub mod telemetry;
 
 use crate::estimation::{MeasurementSource, PlatformEstimate, PlatformMeasurement, UpdateOutcome};
