@@ -127,6 +127,13 @@ struct Cli {
     /// Duration of the glitch, simulated s.
     #[arg(long, default_value_t = 0.2)]
     position_glitch_s: f64,
+    /// MAVLink 2 signing as PX4 v1.17 with a key provisioned and MAV_SIGN_CFG = 2: every link
+    /// signs all it sends (the ground vehicle's messages too) and ignores unsigned messages
+    /// (except RADIO_STATUS, ADSB_VEHICLE, COLLISION), badly signed and replayed ones. The file:
+    /// one line, 64 hex digits (the raw key, optionally after `hex:`) or a passphrase (its
+    /// SHA-256, as MAVProxy's `signing setup`; optionally after `passphrase:`).
+    #[arg(long)]
+    signing_key: Option<PathBuf>,
     /// Rate of the shell's loop (autopilot tick; the physics substeps at the scenario's rate
     /// inside each step), Hz.
     #[arg(long, default_value_t = 500.0)]
@@ -169,6 +176,8 @@ enum RunError {
     Link(#[from] LinkError),
     #[error(transparent)]
     Stepper(#[from] dynland_sitl::StepperError),
+    #[error(transparent)]
+    SigningKey(#[from] dynland_sitl::link::signing::KeyFileError),
     #[error("{0}")]
     Usage(String),
     #[error(transparent)]
@@ -252,6 +261,14 @@ fn run(cli: &Cli) -> Result<ExitCode, RunError> {
             peer(cli.gcs_port),
         )?)
     };
+    if let Some(path) = &cli.signing_key {
+        let key = dynland_sitl::link::signing::read_key_file(path)?;
+        // PX4 SITL: the GCS link is MAVLink instance 0, the offboard one 1.
+        offboard.set_signing(dynland_sitl::link::signing::LinkSigning::new(key, 1));
+        if let Some(g) = gcs.as_mut() {
+            g.set_signing(dynland_sitl::link::signing::LinkSigning::new(key, 0));
+        }
+    }
     let mut camera = match (&camera_cfg, sim.scene()) {
         (Some(cfg), Some(scene)) => Some(camera::CameraShell::start(
             loopback(cli.camera_port),
@@ -279,6 +296,7 @@ fn run(cli: &Cli) -> Result<ExitCode, RunError> {
         "autopilot_sysid": px4_cfg.system_id,
         "rover_sysid": cli.rover_sysid,
         "hover_thrust": sim.world().hover_thrust_norm(),
+        "signing": cli.signing_key.is_some(),
     });
     eprintln!("{ready}");
 

@@ -2,6 +2,7 @@
 //! ([`frames`]). Loopback only. The pure emulation lives in [`crate::px4`].
 
 pub mod frames;
+pub mod signing;
 pub mod udp;
 
 use std::net::SocketAddr;

@@ -6,8 +6,9 @@ use std::io::{self, Cursor};
 use std::net::{SocketAddr, UdpSocket};
 
 use mavlink::dialects::common::MavMessage;
-use mavlink::{MavHeader, MavlinkReader};
+use mavlink::{MAVLinkMessageRaw, MavHeader, MavlinkReader, Message};
 
+use super::signing::LinkSigning;
 use super::LinkError;
 
 /// Largest UDP datagram read.
@@ -23,6 +24,39 @@ pub fn parse_datagram(bytes: &[u8]) -> Vec<(MavHeader, MavMessage)> {
     for _ in 0..=bytes.len() {
         match reader.read_any_message::<MavMessage>() {
             Ok(m) => out.push(m),
+            Err(mavlink::error::MessageReadError::Io(_)) => break,
+            Err(_) => continue,
+        }
+    }
+    out
+}
+
+/// Parses a datagram as [`parse_datagram`], keeping only the frames `signing` accepts.
+pub fn parse_datagram_signed(
+    bytes: &[u8],
+    signing: &mut LinkSigning,
+) -> Vec<(MavHeader, MavMessage)> {
+    let mut reader = MavlinkReader::new(Cursor::new(bytes));
+    let mut out = Vec::new();
+    for _ in 0..=bytes.len() {
+        match reader.read_any_raw_message::<MavMessage>() {
+            Ok(raw) => {
+                if !signing.accepts(&raw) {
+                    continue;
+                }
+                let version = match raw {
+                    MAVLinkMessageRaw::V1(_) => mavlink::MavlinkVersion::V1,
+                    MAVLinkMessageRaw::V2(_) => mavlink::MavlinkVersion::V2,
+                };
+                if let Ok(m) = MavMessage::parse(version, raw.message_id(), raw.payload()) {
+                    let h = MavHeader {
+                        system_id: raw.system_id(),
+                        component_id: raw.component_id(),
+                        sequence: raw.sequence(),
+                    };
+                    out.push((h, m));
+                }
+            }
             Err(mavlink::error::MessageReadError::Io(_)) => break,
             Err(_) => continue,
         }
@@ -48,6 +82,7 @@ pub struct UdpLink {
     buf: Vec<u8>,
     sent: u64,
     received: u64,
+    signing: Option<LinkSigning>,
 }
 
 impl UdpLink {
@@ -75,7 +110,21 @@ impl UdpLink {
             buf: vec![0; MAX_DATAGRAM],
             sent: 0,
             received: 0,
+            signing: None,
         })
+    }
+
+    /// Signs everything sent and drops what PX4 with signing on drops ([`LinkSigning`]); the
+    /// link answers only senders of accepted messages.
+    pub fn set_signing(&mut self, signing: LinkSigning) {
+        self.signing = Some(signing);
+    }
+
+    /// Messages dropped by signing: (unsigned, badly signed or replayed).
+    pub fn signing_drops(&self) -> Option<(u64, u64)> {
+        self.signing
+            .as_ref()
+            .map(|s| (s.dropped_unsigned, s.dropped_signed))
     }
 
     /// The link's name (for logs).
@@ -106,8 +155,13 @@ impl UdpLink {
         loop {
             match self.socket.recv_from(&mut self.buf) {
                 Ok((n, from)) => {
-                    self.last_sender = Some(from);
-                    let msgs = parse_datagram(&self.buf[..n]);
+                    let msgs = match self.signing.as_mut() {
+                        Some(s) => parse_datagram_signed(&self.buf[..n], s),
+                        None => parse_datagram(&self.buf[..n]),
+                    };
+                    if self.signing.is_none() || !msgs.is_empty() {
+                        self.last_sender = Some(from);
+                    }
                     self.received += msgs.len() as u64;
                     out.extend(msgs);
                 }
@@ -136,7 +190,15 @@ impl UdpLink {
             ..header
         };
         *seq = seq.wrapping_add(1);
-        let bytes = encode_v2(header, msg)?;
+        let bytes = match self.signing.as_ref() {
+            Some(s) => {
+                let mut buf = Vec::with_capacity(280);
+                mavlink::write_v2_msg_signed(&mut buf, header, msg, Some(s.data()))
+                    .map_err(|e| LinkError::Encode(e.to_string()))?;
+                buf
+            }
+            None => encode_v2(header, msg)?,
+        };
         match self.socket.send_to(&bytes, peer) {
             Ok(_) => {
                 self.sent += 1;
