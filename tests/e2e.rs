@@ -1639,3 +1639,235 @@ fn given_a_forged_takeover_and_ground_vehicle_fixes_from_another_address_then_ig
     }
     panic!("no landing on seeds {LANDING_SEEDS:?}: {misses:?}");
 }
+
+/// `params_for(scenario)` with MAVLink signing on: the key file `key` (its timestamp file next
+/// to it).
+fn signing_params(scenario: &str, dir: &Path, key: &Path) -> PathBuf {
+    let p = params_for(scenario, dir);
+    let text = std::fs::read_to_string(&p).expect("params");
+    let line = text
+        .lines()
+        .find(|l| l.trim_start().starts_with("signing_key_file"))
+        .expect("signing_key_file line");
+    let text = text.replacen(
+        line,
+        &format!("signing_key_file = {:?}", key.display().to_string()),
+        1,
+    );
+    std::fs::write(&p, text).expect("write params");
+    p
+}
+
+/// A key file with `text` in `dir`.
+fn key_file(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let k = dir.join(name);
+    std::fs::write(&k, format!("{text}\n")).expect("key file");
+    let _ = std::fs::remove_file(dir.join(format!("{name}.timestamp")));
+    k
+}
+
+/// Given MAVLink signing on in the app and the simulated PX4 (one key) and the autopilot's
+/// address named only by its IP (`--autopilot-peer 127.0.0.1`: on loopback every sender has
+/// it, so the pinned sources do not tell the impostor), when an unsigned sender with the
+/// autopilot's system id repeats the vehicle's LOCAL_POSITION_NED 3 m higher at 100 Hz and
+/// sends HEARTBEATs in POSCTL at 5 Hz from the arming on, then every one of them is ignored as
+/// unsigned (counted), the mission goes on and it lands. Without signing the heartbeats end the
+/// flight as a pilot takeover (checked by hand: `taken_over`).
+#[test]
+fn given_signing_on_when_an_unsigned_sender_claims_the_autopilot_then_nothing_changes_and_it_lands()
+{
+    let _g = one_at_a_time();
+    let mut misses = Vec::new();
+    for seed in LANDING_SEEDS {
+        let dir = tmp_dir(&format!("signing-{seed}"));
+        let key = key_file(&dir, "fleet.key", "dynland e2e passphrase");
+        let params = signing_params("static", &dir, &key);
+        let (gcs, gcs_port) = gcs_listener();
+        let (app_port, cam_port) = (free_udp_port(), free_tcp_port());
+        let key_arg = key.display().to_string();
+        let sim = Sim::start_with(
+            "static",
+            seed,
+            app_port,
+            Some(cam_port),
+            &[
+                "--gcs-local-port",
+                "0",
+                "--gcs-port",
+                &gcs_port.to_string(),
+                "--signing-key",
+                &key_arg,
+            ],
+        );
+        let log = dir.join("signing.mcap");
+        let app = start_fly_with(
+            &params,
+            app_port,
+            &format!("sitl:127.0.0.1:{cam_port}"),
+            &log,
+            40.0,
+            &dir.join("fly.stderr"),
+            &["--autopilot-peer", "127.0.0.1"],
+        );
+        sim.wait_event("\"armed\"", Duration::from_secs(20));
+        let stop = Arc::new(AtomicBool::new(false));
+        let stop2 = stop.clone();
+        let spoofer = std::thread::spawn(move || {
+            let s = UdpSocket::bind("127.0.0.1:0").expect("spoofer socket");
+            let (mut rx, mut msgs, mut counters) = (vec![0u8; 2048], vec![], Default::default());
+            let mut frame = vec![];
+            let mut last: Option<(c::LOCAL_POSITION_NED_DATA, Instant)> = None;
+            let (mut n, mut next, mut i) = (0u64, Instant::now(), 0u64);
+            while !stop2.load(Ordering::Relaxed) {
+                // The GCS link's frames are signed; the spoofer reads them without the key.
+                if let Ok((len, _)) = gcs.recv_from(&mut rx) {
+                    msgs.clear();
+                    link::parse_datagram(&rx[..len], &mut msgs, &mut counters);
+                    for (h, m) in &msgs {
+                        if let (1, MavMessage::LOCAL_POSITION_NED(p)) = (h.system_id, m) {
+                            last = Some((p.clone(), Instant::now()));
+                        }
+                    }
+                }
+                if let (Some((p, at)), true) = (last.as_ref(), Instant::now() >= next) {
+                    next += Duration::from_millis(10);
+                    let m = if i % 20 == 0 {
+                        px4_heartbeat()
+                    } else {
+                        let mut q = p.clone();
+                        q.time_boot_ms = p.time_boot_ms + at.elapsed().as_millis() as u32;
+                        q.z = p.z - 3.0;
+                        MavMessage::LOCAL_POSITION_NED(q)
+                    };
+                    i += 1;
+                    encode_as_autopilot(&mut frame, n as u8, &m);
+                    if s.send_to(&frame, ("127.0.0.1", app_port)).is_ok() {
+                        n += 1;
+                    }
+                }
+            }
+            n
+        });
+        let (st, report) = finish_fly(app, Duration::from_secs(70));
+        stop.store(true, Ordering::Relaxed);
+        let sent = spoofer.join().expect("spoofer");
+        let outcome = sim.outcome(Duration::from_secs(20));
+        assert_clean_exit(st, "dynland fly");
+        let l = &report["link"];
+        let unsigned = l["unsigned_rejected"].as_u64().expect("unsigned_rejected");
+        eprintln!("signing seed {seed}: sent {sent} unsigned, app counted {l}, {outcome}");
+        assert!(sent > 200, "the spoof ran too short: {sent}");
+        assert!(
+            unsigned <= sent && unsigned * 10 >= sent * 9,
+            "sent {sent}, unsigned_rejected {unsigned}: {report}"
+        );
+        assert_eq!(l["bad_signature"], 0, "{report}");
+        assert_eq!(l["replayed"], 0, "{report}");
+        assert_ne!(end_kind(&report), "taken_over", "{report}");
+        assert_ne!(
+            outcome["crash_reason"], "Ground",
+            "flew into the ground: {outcome}"
+        );
+        let persisted = std::fs::read_to_string(dir.join("fleet.key.timestamp"))
+            .expect("the signing timestamp is persisted");
+        assert!(persisted.trim().parse::<u64>().is_ok(), "{persisted}");
+        if landed_with_log(&outcome, &report, &log) {
+            let ev = events(&log);
+            assert!(
+                ev.iter()
+                    .any(|(k, m)| k == "signing" && m.contains("unsigned")),
+                "no signing event: {ev:?}"
+            );
+            return;
+        }
+        misses.push(format!("seed {seed}: {outcome}"));
+    }
+    panic!("no landing on seeds {LANDING_SEEDS:?}: {misses:?}");
+}
+
+/// Given the simulated PX4 signing with one key and the app given another, then the app does
+/// not fly: the handshake fails with a reason naming MAVLink signing and the key file, and PX4
+/// is never armed (it ignores the app's badly signed messages as well).
+#[test]
+fn given_the_app_with_a_wrong_signing_key_then_it_does_not_fly_and_says_why() {
+    let _g = one_at_a_time();
+    let dir = tmp_dir("signing-wrong");
+    let right = key_file(&dir, "px4.key", &"5a".repeat(32));
+    let wrong = key_file(&dir, "app.key", "not the fleet key");
+    let params = signing_params("static", &dir, &wrong);
+    let app_port = free_udp_port();
+    let right_arg = right.display().to_string();
+    let sim = Sim::start_with(
+        "static",
+        0,
+        app_port,
+        None,
+        &["--no-gcs", "--signing-key", &right_arg],
+    );
+    let log = dir.join("wrong.mcap");
+    let app = start_fly(
+        &params,
+        app_port,
+        "none",
+        &log,
+        30.0,
+        &dir.join("fly.stderr"),
+    );
+    let (st, report) = finish_fly(app, Duration::from_secs(30));
+    assert_clean_exit(st, "dynland fly");
+    assert_eq!(end_kind(&report), "handshake_failed", "report: {report}");
+    let reason = report["end"]["reason"].as_str().unwrap_or_default();
+    assert!(
+        reason.contains("MAVLink signing") && reason.contains("app.key"),
+        "{reason}"
+    );
+    assert!(
+        report["link"]["bad_signature"].as_u64().unwrap_or(0) >= 10,
+        "{report}"
+    );
+    let mut sim_events = vec![];
+    while let Ok(l) = sim.events.recv_timeout(Duration::from_millis(500)) {
+        sim_events.push(l);
+    }
+    assert!(
+        !sim_events.iter().any(|l| l.contains("\"armed\"")),
+        "{sim_events:?}"
+    );
+    eprintln!("wrong key: {reason}");
+}
+
+/// Given a key file that is not a key, then `dynland fly` refuses to start, naming the file,
+/// the params key and what is wrong (no panic).
+#[test]
+fn given_a_bad_signing_key_file_then_fly_refuses_to_start_and_names_it() {
+    let dir = tmp_dir("signing-badkey");
+    let bad = key_file(&dir, "bad.key", "hex:0123");
+    let params = signing_params("static", &dir, &bad);
+    let out = Command::new(app_bin())
+        .current_dir(root())
+        .arg("fly")
+        .arg("--params")
+        .arg(&params)
+        .args([
+            "--autopilot",
+            &format!("udpin:127.0.0.1:{}", free_udp_port()),
+        ])
+        .args(["--camera", "none", "--log"])
+        .arg(dir.join("bad.mcap"))
+        .output()
+        .expect("run dynland fly");
+    assert!(!out.status.success());
+    assert!(
+        out.status.code().is_some(),
+        "no signal death: {:?}",
+        out.status
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("bad.key")
+            && err.contains("app.signing_key_file")
+            && err.contains("64 hex digits"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+}
