@@ -536,7 +536,8 @@ pub struct CameraParams {
     pub stall_timeout_s: f64,
     /// Frame period assumed by sources without timestamps (`dir:`, `file:` without one), s.
     pub frame_period_s: f64,
-    /// Live sources (`v4l2:`, `gst:`): exposure time = arrival time minus this latency, s.
+    /// Live sources (`gst:`; `v4l2:` frames without a plausible driver buffer timestamp,
+    /// [`crate::vision::buffer_time`]): exposure time = arrival time minus this latency, s.
     pub capture_latency_s: f64,
     /// Live sources (`sitl:`, `v4l2:`, `gst:`) not there or dropped are opened again after
     /// this wait, doubling per failed attempt, s.

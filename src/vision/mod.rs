@@ -88,6 +88,7 @@
 //! bindings stay valid. Fallback without libapriltag-dev: `APRILTAG_SYS_METHOD=raw,static`
 //! builds the crate's bundled 3.2 source (then the build script adds nothing).
 
+pub mod buffer_time;
 mod detector;
 mod error;
 mod frame;

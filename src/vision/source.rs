@@ -10,8 +10,9 @@
 //!
 //! Every frame carries its exposure time (autopilot time base): from the stream header
 //! (`sitl:`), the video's position (`file:`), the frame index times `camera.frame_period_s`
-//! (`dir:`, and `file:` without positions), or the arrival time on the given clock minus
-//! `camera.capture_latency_s` (`v4l2:`, `gst:`). A source that stalls (no frame within
+//! (`dir:`, and `file:` without positions), the V4L2 driver's buffer timestamp mapped to the
+//! given clock (`v4l2:`, [`super::buffer_time`]; a frame without a plausible one falls back to
+//! the next), or the arrival time on the given clock minus `camera.capture_latency_s` (`gst:`). A source that stalls (no frame within
 //! `camera.stall_timeout_s`, by socket read timeouts) or ends returns an error; none blocks
 //! forever on a socket.
 //!
@@ -312,7 +313,9 @@ impl FrameSource for ReopeningSource {
     }
 
     fn take_notice(&mut self) -> Option<String> {
-        self.notice.take()
+        self.notice
+            .take()
+            .or_else(|| self.inner.as_mut().and_then(|i| i.take_notice()))
     }
 }
 
@@ -630,6 +633,23 @@ pub struct CaptureSource {
     frames: u64,
     mat: Mat,
     gray: Mat,
+    /// `v4l2:`: the buffer timestamps' mapping (None: other backends).
+    buffer_clock: Option<super::buffer_time::BufferClock>,
+    notice: Option<String>,
+}
+
+/// CLOCK_MONOTONIC now, s (the clock of V4L2 buffer timestamps); None where unreadable.
+fn monotonic_now_s() -> Option<f64> {
+    #[cfg(target_os = "linux")]
+    {
+        nix::time::clock_gettime(nix::time::ClockId::CLOCK_MONOTONIC)
+            .ok()
+            .map(|t| t.tv_sec() as f64 + t.tv_nsec() as f64 * 1e-9)
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        None
+    }
 }
 
 impl std::fmt::Debug for CaptureSource {
@@ -680,6 +700,8 @@ impl CaptureSource {
             frames: 0,
             mat: Mat::default(),
             gray: Mat::default(),
+            buffer_clock: (api == videoio::CAP_V4L2).then(super::buffer_time::BufferClock::new),
+            notice: None,
         })
     }
 }
@@ -697,9 +719,20 @@ impl FrameSource for CaptureSource {
             });
         }
         let t_arrival = (self.clock)();
+        let mono = monotonic_now_s();
         mat_to_frame(&self.url, &self.mat, &mut self.gray, frame)?;
         frame.frame_id = self.frames;
-        frame.t_exposure_s = if self.live {
+        frame.t_exposure_s = if let Some(bc) = self.buffer_clock.as_mut() {
+            let buffer_ms = self.cap.get(videoio::CAP_PROP_POS_MSEC).ok();
+            let (t, _, notice) = match mono {
+                Some(m) => bc.exposure(buffer_ms, m, t_arrival, self.latency_s),
+                None => bc.exposure(None, 0.0, t_arrival, self.latency_s),
+            };
+            if notice.is_some() {
+                self.notice = notice;
+            }
+            t
+        } else if self.live {
             t_arrival - self.latency_s
         } else {
             match self.cap.get(videoio::CAP_PROP_POS_MSEC) {
@@ -713,6 +746,10 @@ impl FrameSource for CaptureSource {
 
     fn url(&self) -> &str {
         &self.url
+    }
+
+    fn take_notice(&mut self) -> Option<String> {
+        self.notice.take()
     }
 }
 
