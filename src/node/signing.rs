@@ -488,7 +488,7 @@ mod tests {
         SigningKey::from_bytes([b; 32])
     }
 
-    const T0: u64 = 378_000_000_000_00; // 2027, in ticks
+    const T0: u64 = 37_800_000_000_000; // 2027, in ticks
 
     #[test]
     fn given_key_files_in_each_format_then_parsed_to_the_same_keys_as_mavproxy_and_pymavlink() {
