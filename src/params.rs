@@ -493,6 +493,18 @@ pub struct AppParams {
     /// Plausible state: a jump whose samples agree with one another this long is the
     /// estimator's reset: taken before the flight (in flight the stale failsafe hands back), s.
     pub state_gate_persist_s: f64,
+    /// MAVLink 2 signing: the key file (one line: 64 hex digits, optionally after `hex:`, the
+    /// raw key; or a passphrase, optionally after `passphrase:`, whose SHA-256 is the key, as
+    /// MAVProxy's `signing setup`); empty: signing off. A relative path is taken from the
+    /// working directory. With a key the app signs everything it sends and ignores unsigned,
+    /// badly signed and replayed messages on every link ([`crate::node::signing`]).
+    pub signing_key_file: String,
+    /// MAVLink 2 signing: the link id in the app's signatures (0..=255).
+    pub signing_link_id: u8,
+    /// MAVLink 2 signing: where the last signing timestamp is kept across restarts (a decimal
+    /// number of 10 µs ticks since 2015-01-01 GMT, written ahead of use); empty: the key
+    /// file's path with `.timestamp` appended.
+    pub signing_timestamp_file: String,
 }
 
 /// The quadrotor's front camera: frame source, intrinsics, distortion and mount (paper II-E).
@@ -528,7 +540,8 @@ pub struct CameraParams {
     pub stall_timeout_s: f64,
     /// Frame period assumed by sources without timestamps (`dir:`, `file:` without one), s.
     pub frame_period_s: f64,
-    /// Live sources (`v4l2:`, `gst:`): exposure time = arrival time minus this latency, s.
+    /// Live sources (`gst:`; `v4l2:` frames without a plausible driver buffer timestamp,
+    /// [`crate::vision::buffer_time`]): exposure time = arrival time minus this latency, s.
     pub capture_latency_s: f64,
     /// Live sources (`sitl:`, `v4l2:`, `gst:`) not there or dropped are opened again after
     /// this wait, doubling per failed attempt, s.
@@ -1319,6 +1332,20 @@ impl Params {
             10.0,
             false,
         )?;
+        if a.signing_key_file.is_empty() && !a.signing_timestamp_file.is_empty() {
+            return Err(invalid(
+                "app.signing_timestamp_file",
+                format!("\"{}\"", a.signing_timestamp_file),
+                "empty while app.signing_key_file is empty (signing off)",
+            ));
+        }
+        if !a.signing_key_file.is_empty() && a.signing_timestamp_file == a.signing_key_file {
+            return Err(invalid(
+                "app.signing_timestamp_file",
+                format!("\"{}\"", a.signing_timestamp_file),
+                "another file than app.signing_key_file (empty: the key file's path + .timestamp)",
+            ));
+        }
         if a.end_settle_s + a.end_rest_s >= a.disarm_timeout_s {
             return Err(invalid(
                 "app.disarm_timeout_s",
