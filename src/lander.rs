@@ -522,6 +522,7 @@ impl Lander {
                 max_tilt_rad,
                 adapt,
                 q_ned_frd: Some(v.q_ned_frd),
+                lead_weight: self.lead_weight(fsm_out.state, &v, platform.as_ref()),
             },
         );
         out.command = LanderCommand::Setpoint(control.setpoint);
@@ -573,6 +574,37 @@ impl Lander {
     /// θ_td + (θ_max − θ_td) clamp((h − h_f) / (h_z − h_f), 0, 1), h_f =
     /// `control.touchdown_full_limit_height_m`: the vehicle still leans into the wind at the top
     /// of the zone and is level enough by the time its feet can reach the deck.
+    /// Weight of the controller's attitude-lag prediction: 1 in Landing and End within
+    /// `control.attitude_lag_full_within_m` of the touchdown point (horizontally), falling
+    /// linearly to 0 at `control.attitude_lag_off_beyond_m`; 0 elsewhere. By the deck the loop
+    /// runs at its fastest (K / Φ at its cap) and the autopilot's tilt lag matters; away from
+    /// it the prediction would carry the wind model's error (against PX4 SIH, which has no
+    /// blower where the table has 4 m/s, it turned the Search follow into a 1 Hz surge: p95
+    /// 2.5 m from the standoff against 0.5 m without it).
+    fn lead_weight(
+        &self,
+        state: FlightState,
+        v: &VehicleState,
+        pf: Option<&PlatformEstimate>,
+    ) -> f64 {
+        let (FlightState::Landing | FlightState::End, Some(pf)) = (state, pf) else {
+            return 0.0;
+        };
+        let c = &self.params.control;
+        let touchdown = crate::planning::landing_target(
+            &self.params.planner,
+            &pf.state,
+            self.deck.height_m(),
+            0.0,
+        );
+        let d_m = (touchdown.p_ned_m.xy() - v.p_ned_m.xy()).norm();
+        let span_m = c.attitude_lag_off_beyond_m - c.attitude_lag_full_within_m;
+        if span_m <= 0.0 {
+            return f64::from(u8::from(d_m <= c.attitude_lag_full_within_m));
+        }
+        (1.0 - (d_m - c.attitude_lag_full_within_m) / span_m).clamp(0.0, 1.0)
+    }
+
     fn touchdown_tilt_limit(&self, v: &VehicleState, pf: &PlatformEstimate) -> Option<f64> {
         let height_m = -v.p_ned_m.z - self.deck.height_m();
         let touchdown = crate::planning::landing_target(

@@ -202,6 +202,11 @@ pub struct ControlParams {
     /// loop): the horizontal sliding variable is taken on the state this far ahead, predicted
     /// with the measured attitude (0 = off, the paper's law on the measured state).
     pub attitude_lag_s: f64,
+    /// The prediction in full in Landing and End within this horizontal distance of the
+    /// touchdown point, m.
+    pub attitude_lag_full_within_m: f64,
+    /// ... falling linearly to none at this distance (and none in the other states), m.
+    pub attitude_lag_off_beyond_m: f64,
     /// Sliding-condition margin eta, horizontal axes, m/s².
     pub eta_xy_mps2: f64,
     /// Sliding-condition margin eta, vertical axis, m/s².
@@ -907,6 +912,18 @@ impl Params {
             1000.0,
         )?;
         nonneg("control.attitude_lag_s", c.attitude_lag_s, 0.5)?;
+        nonneg(
+            "control.attitude_lag_full_within_m",
+            c.attitude_lag_full_within_m,
+            100.0,
+        )?;
+        check_range(
+            "control.attitude_lag_off_beyond_m",
+            c.attitude_lag_off_beyond_m,
+            c.attitude_lag_full_within_m,
+            100.0,
+            false,
+        )?;
         pos("control.eta_xy_mps2", c.eta_xy_mps2, 20.0)?;
         pos("control.eta_z_mps2", c.eta_z_mps2, 20.0)?;
         pos("control.k_max_mps2", c.k_max_mps2, 50.0)?;

@@ -59,6 +59,9 @@ pub struct BlscInput {
     /// The measured attitude (FRD → NED), for the attitude-lag prediction; `None`: the law
     /// runs on the measured state.
     pub q_ned_frd: Option<UnitQuaternion<f64>>,
+    /// Weight w of the attitude-lag prediction this tick, 0..1 (τ_eff = w τ; 0: the law on the
+    /// measured state).
+    pub lead_weight: f64,
 }
 
 /// When the vertical disturbance estimate d̂ adapts.
@@ -301,12 +304,8 @@ impl Blsc {
         let (f_hat, f_bar) = self.drag_and_bound(&v_air, wind.sigma_mps, &wind.u_w_ned);
         let dt = self.last_now_s.map_or(0.0, |t| (now_s - t).clamp(0.0, 0.1));
         self.last_now_s = Some(now_s);
-        if let (true, Some(q), Some(thrust)) = (
-            self.attitude_lag_s > 0.0,
-            input.q_ned_frd,
-            self.last_thrust_mps2,
-        ) {
-            let tau = self.attitude_lag_s;
+        let tau = self.attitude_lag_s * input.lead_weight.clamp(0.0, 1.0);
+        if let (true, Some(q), Some(thrust)) = (tau > 0.0, input.q_ned_frd, self.last_thrust_mps2) {
             let a_hat = q * Vector3::new(0.0, 0.0, -thrust) + f_hat;
             for i in 0..2 {
                 e_p[i] += tau * e_v[i];
@@ -403,6 +402,7 @@ mod tests {
                 adapt: Adapt::Off,
                 yaw_sp_rad: 0.0,
                 q_ned_frd: None,
+                lead_weight: 0.0,
             },
         );
         assert!((out.setpoint.thrust_norm - p.vehicle.hover_thrust_norm).abs() < 1e-12);
@@ -421,6 +421,7 @@ mod tests {
             adapt: Adapt::Off,
             yaw_sp_rad: 0.0,
             q_ned_frd: None,
+            lead_weight: 0.0,
         }
     }
 
@@ -485,6 +486,7 @@ mod tests {
             max_tilt_rad: None,
             adapt: Adapt::Off,
             q_ned_frd: None,
+            lead_weight: 0.0,
         };
         let a = turb.update(0.0, &input);
         let b = std_.update(0.0, &input);
@@ -564,6 +566,7 @@ mod tests {
                     adapt: Adapt::Off,
                     yaw_sp_rad: 0.0,
                     q_ned_frd: None,
+                    lead_weight: 0.0,
                 },
             );
             if t > 1.0 {
@@ -652,6 +655,7 @@ mod tests {
                     max_tilt_rad: None,
                     adapt,
                     q_ned_frd: None,
+                    lead_weight: 0.0,
                 },
             );
             let az = GRAVITY_MPS2 - out.setpoint.thrust_norm * b_params * scale(t);
@@ -715,6 +719,7 @@ mod tests {
             max_tilt_rad: None,
             adapt: Adapt::MoreThrustOnly,
             q_ned_frd: None,
+            lead_weight: 0.0,
         };
         // The reference above the vehicle (it cannot follow): d̂ grows (more thrust)
         for k in 0..100 {
@@ -763,6 +768,7 @@ mod tests {
                     max_tilt_rad: None,
                     adapt: Adapt::Off,
                     q_ned_frd: q,
+                    lead_weight: 1.0,
                 },
             );
             a_t += (out.setpoint.f_ned_mps2.x - a_t) * dt / tau_true;
