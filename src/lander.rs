@@ -1178,6 +1178,41 @@ mod tests {
     }
 
     #[test]
+    fn given_the_touchdown_distance_then_the_attitude_lag_prediction_fades_in_by_the_deck() {
+        // Given the default params (in full within 0.8 m of the touchdown point, none beyond
+        // 1.4 m) and a platform at rest at the origin heading north (touchdown point 0.38 m
+        // behind its plate)
+        let params = Params::defaults().unwrap();
+        let c = &params.control;
+        assert!((c.attitude_lag_full_within_m, c.attitude_lag_off_beyond_m) == (0.8, 1.4));
+        let lander = Lander::new(&params).unwrap();
+        let pf = PlatformEstimate {
+            t_s: 0.0,
+            state: PlatformState {
+                p_ne_m: Vector2::zeros(),
+                speed_mps: 0.0,
+                heading_rad: 0.0,
+                yaw_rate_radps: 0.0,
+            },
+            cov: nalgebra::Matrix5::identity() * 0.01,
+        };
+        let x0 = -params.planner.landing_offset_behind_m;
+        let w = |state: FlightState, behind_m: f64| {
+            let v = vehicle_at(Vector3::new(x0 - behind_m, 0.0, -0.6), Vector3::zeros());
+            lander.lead_weight(state, &v, Some(&pf))
+        };
+        // Then: in full by the deck, halfway at 1.1 m, none at 2 m (the Search standoff), in
+        // End as in Landing, and never in Search or without a platform estimate
+        assert_eq!(w(FlightState::Landing, 0.5), 1.0);
+        assert!((w(FlightState::Landing, 1.1) - 0.5).abs() < 1e-9);
+        assert_eq!(w(FlightState::Landing, 2.0), 0.0);
+        assert_eq!(w(FlightState::End, 0.1), 1.0);
+        assert_eq!(w(FlightState::Search, 0.1), 0.0);
+        let v = vehicle_at(Vector3::new(x0, 0.0, -0.6), Vector3::zeros());
+        assert_eq!(lander.lead_weight(FlightState::Landing, &v, None), 0.0);
+    }
+
+    #[test]
     fn given_vehicle_behind_the_deck_when_guarded_then_reference_held_on_the_glide_slope() {
         let (guard, pf, r) = guard_fixture();
         // Given the vehicle 0.3 m behind the box's rear edge (x = -0.48), level with the deck.
