@@ -498,6 +498,14 @@ pub struct AppParams {
     /// Plausible state: a jump whose samples agree with one another this long is the
     /// estimator's reset: taken before the flight (in flight the stale failsafe hands back), s.
     pub state_gate_persist_s: f64,
+    /// Plausible state: an ATTITUDE_QUATERNION turned from the previous one by more than
+    /// `r dt + state_gate_att_margin_rad` is a jump; this is `r`, above what the vehicle can
+    /// turn, rad/s (params file: `state_gate_att_rate_dps`, deg/s).
+    #[serde(rename = "state_gate_att_rate_dps", deserialize_with = "deg_to_rad")]
+    pub state_gate_att_rate_radps: f64,
+    /// Plausible state: the attitude margin, rad (params file: `state_gate_att_margin_deg`).
+    #[serde(rename = "state_gate_att_margin_deg", deserialize_with = "deg_to_rad")]
+    pub state_gate_att_margin_rad: f64,
     /// MAVLink 2 signing: the key file (one line: 64 hex digits, optionally after `hex:`, the
     /// raw key; or a passphrase, optionally after `passphrase:`, whose SHA-256 is the key, as
     /// MAVProxy's `signing setup`); empty: signing off. A relative path is taken from the
@@ -1347,6 +1355,20 @@ impl Params {
             a.state_gate_persist_s,
             0.05,
             10.0,
+            false,
+        )?;
+        check_range(
+            "app.state_gate_att_rate_dps",
+            a.state_gate_att_rate_radps.to_degrees(),
+            100.0,
+            10000.0,
+            false,
+        )?;
+        check_range(
+            "app.state_gate_att_margin_deg",
+            a.state_gate_att_margin_rad.to_degrees(),
+            1.0,
+            180.0,
             false,
         )?;
         if a.signing_key_file.is_empty() && !a.signing_timestamp_file.is_empty() {

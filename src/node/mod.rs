@@ -496,8 +496,8 @@ impl CompanionNode {
         }
     }
 
-    /// The plausible-state gate on a position (other messages pass): whether to take it; logs
-    /// the first rejection of a run and a reset taken.
+    /// The plausible-state gate on a position or an attitude (other messages pass): whether to take
+    /// it; logs the first rejection of a run and a reset taken.
     fn plausible(&mut self, local_s: f64, msg: &MavMessage, out: &mut NodeOutput) -> bool {
         let pre = self.before_flight();
         let (what, unit, verdict) = match msg {
@@ -506,17 +506,24 @@ impl CompanionNode {
                 "m",
                 self.gate.check_position(&self.ap.vehicle, p, pre),
             ),
+            MavMessage::ATTITUDE_QUATERNION(a) => (
+                "ATTITUDE_QUATERNION",
+                "rad",
+                self.gate.check_attitude(&self.ap.vehicle, a),
+            ),
             _ => return true,
         };
+        let attitude = matches!(msg, MavMessage::ATTITUDE_QUATERNION(_));
         self.status.state_gate = self.gate.status();
         let now = self.ap_now(local_s);
         match verdict {
             GateVerdict::Accept => true,
             GateVerdict::Reanchor { jump } => {
                 let text = format!(
-                    "{what} jumped {jump:.2} {unit} and stayed there for {} s before the flight: \
-                     taken as the autopilot's estimator reset",
-                    self.params.app.state_gate_persist_s
+                    "{what} jumped {jump:.2} {unit} and stayed there for {} s{}: taken as the \
+                     autopilot's estimator reset",
+                    self.params.app.state_gate_persist_s,
+                    if pre { " before the flight" } else { "" }
                 );
                 self.event(now, "state_reset", text, out);
                 true
@@ -530,7 +537,9 @@ impl CompanionNode {
                     let text = format!(
                         "{what} jumped {error:.2} {unit} from the previous state (at most \
                          {bound:.2} {unit} plausible): not flown on{}",
-                        if pre {
+                        if attitude {
+                            "; if it persists it is taken as the estimator's reset"
+                        } else if pre {
                             ""
                         } else {
                             "; if it persists the state goes stale and the app hands back"
@@ -1208,6 +1217,35 @@ mod tests {
             .records
             .iter()
             .any(|(_, r)| matches!(r, Record::Event(e) if e.kind == "wait_limit")));
+    }
+
+    #[test]
+    fn given_an_attitude_flip_then_the_node_keeps_its_attitude_and_says_why() {
+        // Given the autopilot's attitude level
+        let mut n = node(TimeBase::Lockstep);
+        let mut out = NodeOutput::default();
+        let at = |t_ms, yaw_deg: f64| {
+            let q = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_deg.to_radians());
+            MavMessage::ATTITUDE_QUATERNION(c::ATTITUDE_QUATERNION_DATA {
+                time_boot_ms: t_ms,
+                q1: q.w as f32,
+                q2: q.i as f32,
+                q3: q.j as f32,
+                q4: q.k as f32,
+                ..Default::default()
+            })
+        };
+        n.on_message(0.0, &from(1), &at(1000, 0.0), &mut out);
+        // When the next one, 10 ms later, says it turned 120 deg
+        n.on_message(0.01, &from(1), &at(1010, 120.0), &mut out);
+        // Then the node's attitude is the level one, the jump is counted and logged
+        assert!(n.autopilot().vehicle.q_ned_frd.angle() < 1e-6);
+        assert_eq!(n.status().state_gate.rejected_attitudes, 1);
+        assert!(out.records.iter().any(|(_, r)| matches!(r,
+            Record::Event(e) if e.kind == "implausible_state" && e.message.contains("ATTITUDE_QUATERNION"))));
+        // And a turn within the rate bound is taken
+        n.on_message(0.02, &from(1), &at(1020, 5.0), &mut out);
+        assert!((n.autopilot().vehicle.q_ned_frd.angle() - 5f64.to_radians()).abs() < 1e-4);
     }
 
     #[test]

@@ -6,10 +6,14 @@
 //! forward with its velocity (`a`: `app.state_gate_accel_mps2`, more than the vehicle can
 //! do; `margin`: `app.state_gate_pos_margin_m`, above the estimator's noise), and its velocity
 //! within `a dt + app.state_gate_vel_margin_mps` of the previous one. A sample older than the
-//! newest one is implausible too. Attitudes are not gated: in two of the recorded campaign
-//! flights (truck seed 3, static seed 5) the simulated vehicle's attitude turns 18-21 degrees
-//! within one 10 ms ATTITUDE_QUATERNION period, and a rejected attitude has no stale failsafe
-//! behind it (the state's age is the position's).
+//! newest one is implausible too. An ATTITUDE_QUATERNION is plausible when it turned from the
+//! previous one by at most `r dt + margin` (`app.state_gate_att_rate_dps`, beyond what the
+//! vehicle can turn; `app.state_gate_att_margin_deg`, 30: in two of the recorded campaign
+//! flights, truck seed 3 and static seed 5, the simulated vehicle turns 18-21 degrees within
+//! one 10 ms period when its feet hit the deck). A rejected attitude is not flown on (the
+//! controller's attitude-lag prediction and the camera poses use the previous one); as it has
+//! no stale failsafe behind it, an attitude jump that persists is the estimator's reset (PX4
+//! resets its yaw in flight, on GPS or magnetometer yaw) and taken, before or in flight.
 //!
 //! A rejected sample leaves the state as it was: if the jump persists, the state goes stale and
 //! the flight core's stale-state failsafe hands the vehicle back to PX4 (which flies on its own
@@ -23,8 +27,8 @@
 
 use super::telemetry::VehicleTelemetry;
 use crate::params::AppParams;
-use mavlink::dialects::common::LOCAL_POSITION_NED_DATA;
-use nalgebra::Vector3;
+use mavlink::dialects::common::{ATTITUDE_QUATERNION_DATA, LOCAL_POSITION_NED_DATA};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use serde::Serialize;
 
 /// A sample this much newer than the last accepted one is taken as it is (the stream had
@@ -59,6 +63,16 @@ pub struct GateStatus {
     pub rejected_positions: u64,
     /// Persistent jumps taken as the estimator's reset before the flight.
     pub reanchors: u64,
+    /// Attitudes rejected as jumps.
+    pub rejected_attitudes: u64,
+    /// Persistent attitude jumps taken as the estimator's reset.
+    pub attitude_resets: u64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct AttSample {
+    t_s: f64,
+    q_ned_frd: UnitQuaternion<f64>,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -84,6 +98,10 @@ pub struct StateGate {
     persist_s: f64,
     pos_candidate: Option<Candidate<PosSample>>,
     pos_rejecting: bool,
+    att_rate_radps: f64,
+    att_margin_rad: f64,
+    att_candidate: Option<Candidate<AttSample>>,
+    att_rejecting: bool,
     status: GateStatus,
 }
 
@@ -97,6 +115,10 @@ impl StateGate {
             persist_s: app.state_gate_persist_s,
             pos_candidate: None,
             pos_rejecting: false,
+            att_rate_radps: app.state_gate_att_rate_radps,
+            att_margin_rad: app.state_gate_att_margin_rad,
+            att_candidate: None,
+            att_rejecting: false,
             status: GateStatus::default(),
         }
     }
@@ -105,6 +127,8 @@ impl StateGate {
     pub fn reset(&mut self) {
         self.pos_candidate = None;
         self.pos_rejecting = false;
+        self.att_candidate = None;
+        self.att_rejecting = false;
         self.status = GateStatus::default();
     }
 
@@ -167,6 +191,69 @@ impl StateGate {
         );
         (self.pos_candidate, self.pos_rejecting) = (run.candidate, run.rejecting);
         self.count(v);
+        v
+    }
+
+    /// Rotation of `new` from `old` and its plausible bound (rad); `(0, 1)` when too far
+    /// apart in time to compare, infinite when older.
+    fn att_jump(&self, old: &AttSample, new: &AttSample) -> (f64, f64) {
+        let dt = new.t_s - old.t_s;
+        if dt > MAX_GATE_GAP_S {
+            return (0.0, 1.0);
+        }
+        if !(dt >= 0.0) {
+            return (f64::INFINITY, 0.0);
+        }
+        (
+            old.q_ned_frd.angle_to(&new.q_ned_frd),
+            self.att_rate_radps * dt + self.att_margin_rad,
+        )
+    }
+
+    /// An ATTITUDE_QUATERNION against the telemetry's newest attitude (a quaternion far from
+    /// unit norm is left to the telemetry, which ignores it). A persistent jump is taken as
+    /// the estimator's reset, before or in flight (module documentation).
+    pub fn check_attitude(
+        &mut self,
+        prev: &VehicleTelemetry,
+        a: &ATTITUDE_QUATERNION_DATA,
+    ) -> GateVerdict {
+        let q = Quaternion::new(
+            f64::from(a.q1),
+            f64::from(a.q2),
+            f64::from(a.q3),
+            f64::from(a.q4),
+        );
+        if !(q.norm() > 0.5) || !prev.t_att_s.is_finite() {
+            return GateVerdict::Accept;
+        }
+        let new = AttSample {
+            t_s: f64::from(a.time_boot_ms) * 1e-3,
+            q_ned_frd: UnitQuaternion::from_quaternion(q),
+        };
+        let old = AttSample {
+            t_s: prev.t_att_s,
+            q_ned_frd: prev.q_ned_frd,
+        };
+        let mut run = Run {
+            candidate: self.att_candidate,
+            rejecting: self.att_rejecting,
+        };
+        let v = run.judge(
+            &old,
+            new,
+            |a, b| self.att_jump(a, b),
+            |x| x.t_s,
+            self.persist_s,
+            true,
+            |a, b| a.q_ned_frd.angle_to(&b.q_ned_frd),
+        );
+        (self.att_candidate, self.att_rejecting) = (run.candidate, run.rejecting);
+        match v {
+            GateVerdict::Reanchor { .. } => self.status.attitude_resets += 1,
+            GateVerdict::Reject { .. } => self.status.rejected_attitudes += 1,
+            GateVerdict::Accept => {}
+        }
         v
     }
 
@@ -365,5 +452,77 @@ mod tests {
             feed(&mut g, &mut tm, &pos(3500, 9.0, 0.0, 0.0), false),
             GateVerdict::Accept
         );
+    }
+
+    /// An ATTITUDE_QUATERNION at `t_ms` of a yaw `yaw_deg` and a roll `roll_deg`.
+    fn att(t_ms: u32, yaw_deg: f64, roll_deg: f64) -> ATTITUDE_QUATERNION_DATA {
+        let q = UnitQuaternion::from_euler_angles(roll_deg.to_radians(), 0.0, yaw_deg.to_radians());
+        ATTITUDE_QUATERNION_DATA {
+            time_boot_ms: t_ms,
+            q1: q.w as f32,
+            q2: q.i as f32,
+            q3: q.j as f32,
+            q4: q.k as f32,
+            ..Default::default()
+        }
+    }
+
+    /// Feeds an attitude through the gate into the telemetry as the node does.
+    fn feed_att(
+        g: &mut StateGate,
+        tm: &mut VehicleTelemetry,
+        a: &ATTITUDE_QUATERNION_DATA,
+    ) -> GateVerdict {
+        let v = g.check_attitude(tm, a);
+        if !matches!(v, GateVerdict::Reject { .. }) {
+            tm.on_attitude(a);
+        }
+        v
+    }
+
+    #[test]
+    fn given_a_glitched_attitude_then_it_is_not_flown_on_and_a_persistent_jump_is_a_reset() {
+        let (mut g, mut tm) = (gate(), VehicleTelemetry::default());
+        // Given a vehicle rolling at 200 deg/s (PX4's rate limit is 220), attitudes at 100 Hz:
+        // all taken, and a 25 deg turn within one sample (a foot hitting the deck) too
+        for k in 0..50u32 {
+            let a = att(k * 10, 0.0, f64::from(k) * 2.0);
+            assert_eq!(feed_att(&mut g, &mut tm, &a), GateVerdict::Accept, "k {k}");
+        }
+        assert_eq!(
+            feed_att(&mut g, &mut tm, &att(500, 0.0, 123.0)),
+            GateVerdict::Accept
+        );
+        // When three samples say it flipped 90 deg in yaw, then it is back
+        for k in 51..54u32 {
+            let v = feed_att(&mut g, &mut tm, &att(k * 10, 90.0, 123.0));
+            // Then they are not flown on (the first one told), and the return is taken
+            assert!(
+                matches!(v, GateVerdict::Reject { first, .. } if first == (k == 51)),
+                "{v:?}"
+            );
+        }
+        assert!((tm.q_ned_frd.angle() - 123f64.to_radians()).abs() < 1e-3);
+        assert_eq!(
+            feed_att(&mut g, &mut tm, &att(540, 0.0, 123.0)),
+            GateVerdict::Accept
+        );
+        // When the yaw jumps 45 deg and stays (PX4's yaw reset in flight)
+        let mut verdicts = vec![];
+        for k in 55..120u32 {
+            verdicts.push(feed_att(&mut g, &mut tm, &att(k * 10, 45.0, 123.0)));
+        }
+        // Then it is rejected for state_gate_persist_s (0.5 s), then taken as a reset
+        let rejected = verdicts
+            .iter()
+            .take_while(|v| matches!(v, GateVerdict::Reject { .. }))
+            .count();
+        assert_eq!(rejected, 50, "{verdicts:?}");
+        assert!(
+            matches!(verdicts[50], GateVerdict::Reanchor { jump } if (jump - 45f64.to_radians()).abs() < 0.01)
+        );
+        assert!(verdicts[51..].iter().all(|v| *v == GateVerdict::Accept));
+        assert_eq!(g.status().rejected_attitudes, 53);
+        assert_eq!(g.status().attitude_resets, 1);
     }
 }
