@@ -587,7 +587,7 @@ impl Lander {
         v: &VehicleState,
         pf: Option<&PlatformEstimate>,
     ) -> f64 {
-        let (false, Some(pf)) = (state == FlightState::Failsafe, pf) else {
+        let (FlightState::Landing | FlightState::End, Some(pf)) = (state, pf) else {
             return 0.0;
         };
         let c = &self.params.control;
