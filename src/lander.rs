@@ -1144,7 +1144,10 @@ mod tests {
     }
 
     fn guard_fixture() -> (DeckGuard, crate::estimation::PlatformState, Reference) {
-        let params = Params::defaults().unwrap();
+        // The geometry below is written for a 0.12 m margin (safe box |y| <= 0.18, rear edge
+        // at x = -0.48), whatever the shipped one.
+        let mut params = Params::defaults().unwrap();
+        params.planner.deck_guard_margin_m = 0.12;
         let guard = DeckGuard {
             deck_box: DeckBox::new(&params),
             deck_height_m: 0.4,
