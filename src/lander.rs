@@ -591,13 +591,7 @@ impl Lander {
             return 0.0;
         };
         let c = &self.params.control;
-        let touchdown = crate::planning::landing_target(
-            &self.params.planner,
-            &pf.state,
-            self.deck.height_m(),
-            0.0,
-        );
-        let d_m = (touchdown.p_ned_m.xy() - v.p_ned_m.xy()).norm();
+        let d_m = self.touchdown_distance_m(v, pf);
         let span_m = c.attitude_lag_off_beyond_m - c.attitude_lag_full_within_m;
         if span_m <= 0.0 {
             return f64::from(u8::from(d_m <= c.attitude_lag_full_within_m));
@@ -605,15 +599,20 @@ impl Lander {
         (1.0 - (d_m - c.attitude_lag_full_within_m) / span_m).clamp(0.0, 1.0)
     }
 
-    fn touchdown_tilt_limit(&self, v: &VehicleState, pf: &PlatformEstimate) -> Option<f64> {
-        let height_m = -v.p_ned_m.z - self.deck.height_m();
+    /// Horizontal distance of the vehicle from the touchdown point, m.
+    fn touchdown_distance_m(&self, v: &VehicleState, pf: &PlatformEstimate) -> f64 {
         let touchdown = crate::planning::landing_target(
             &self.params.planner,
             &pf.state,
             self.deck.height_m(),
             0.0,
         );
-        let d_m = (touchdown.p_ned_m.xy() - v.p_ned_m.xy()).norm();
+        (touchdown.p_ned_m.xy() - v.p_ned_m.xy()).norm()
+    }
+
+    fn touchdown_tilt_limit(&self, v: &VehicleState, pf: &PlatformEstimate) -> Option<f64> {
+        let height_m = -v.p_ned_m.z - self.deck.height_m();
+        let d_m = self.touchdown_distance_m(v, pf);
         touchdown_zone_tilt_limit(
             &self.params.control,
             self.params.vehicle.max_tilt_rad,

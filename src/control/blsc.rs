@@ -391,20 +391,7 @@ mod tests {
     fn given_zero_error_and_no_wind_then_hover_setpoint() {
         let p = params();
         let mut c = Blsc::with_variant(&p, ControllerVariant::Standard).unwrap();
-        let out = c.update(
-            0.0,
-            &BlscInput {
-                p_ned_m: Vector3::new(0.0, 0.0, -1.0),
-                v_ned_mps: Vector3::zeros(),
-                reference: hold(Vector3::new(0.0, 0.0, -1.0)),
-                platform: None,
-                max_tilt_rad: None,
-                adapt: Adapt::Off,
-                yaw_sp_rad: 0.0,
-                q_ned_frd: None,
-                lead_weight: 0.0,
-            },
-        );
+        let out = c.update(0.0, &at_rest_north_of_hold(0.0));
         assert!((out.setpoint.thrust_norm - p.vehicle.hover_thrust_norm).abs() < 1e-12);
         assert!(out.setpoint.q_ned_frd.angle() < 1e-12);
         assert_eq!(out.s_ned_mps, Vector3::zeros());
