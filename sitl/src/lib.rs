@@ -44,6 +44,7 @@ pub mod link;
 pub mod outcome;
 pub mod platform;
 pub mod px4;
+pub mod px4sim;
 pub mod quad;
 pub mod scenario;
 pub mod stepper;

@@ -138,6 +138,24 @@ struct Cli {
     /// inside each step), Hz.
     #[arg(long, default_value_t = 500.0)]
     tick_hz: f64,
+    /// Be real PX4 SITL's simulator (jMAVSim's and Gazebo Classic's role): listen on
+    /// `--px4-sim-port` for PX4's `simulator_mavlink`, send it HIL_SENSOR / HIL_GPS /
+    /// HIL_STATE_QUATERNION and fly its HIL_ACTUATOR_CONTROLS at motor level, in lockstep. The
+    /// PX4 emulation is off: PX4 itself talks to the app. The ground vehicle's MAVLink goes to
+    /// 127.0.0.1:`--offboard-port` from a free port; the camera stream is unchanged; no GCS link.
+    /// The scenario needs a `[sensors]` section.
+    #[arg(long)]
+    px4_sim: bool,
+    /// TCP port PX4's simulator_mavlink connects to (PX4 instance N: 4560 + N).
+    #[arg(long, default_value_t = 4560)]
+    px4_sim_port: u16,
+    /// How long to wait for PX4 to connect, wall s.
+    #[arg(long, default_value_t = 120.0)]
+    px4_connect_timeout_s: f64,
+    /// In lockstep, how long to wait for PX4's answer to a step before stepping on (counted as
+    /// a miss; PX4 gone for 10 s ends the run), wall ms.
+    #[arg(long, default_value_t = 500)]
+    px4_answer_timeout_ms: u64,
 }
 
 /// Largest lag behind the wall clock that is caught up by running faster.
@@ -148,6 +166,8 @@ const MAX_LAG: Duration = Duration::from_millis(100);
 enum End {
     Outcome(Outcome),
     Interrupted,
+    /// `--px4-sim`: PX4 closed the connection or stopped answering.
+    Px4Gone,
 }
 
 fn loopback(port: u16) -> SocketAddr {
@@ -243,8 +263,12 @@ fn run(cli: &Cli) -> Result<ExitCode, RunError> {
                 ..RoverConfig::default()
             },
             camera: camera_cfg.clone(),
+            external_autopilot: cli.px4_sim,
         },
     )?;
+    if cli.px4_sim {
+        return px4_sim::run(cli, sim, camera_cfg.as_ref());
+    }
 
     let peer = |port: u16| (port != 0).then(|| loopback(port));
     let mut offboard = UdpLink::bind(
@@ -412,7 +436,7 @@ fn run(cli: &Cli) -> Result<ExitCode, RunError> {
     Ok(match end {
         End::Outcome(o) if o.is_landed() => ExitCode::SUCCESS,
         End::Interrupted => ExitCode::SUCCESS,
-        End::Outcome(_) => ExitCode::from(1),
+        End::Outcome(_) | End::Px4Gone => ExitCode::from(1),
     })
 }
 
@@ -450,6 +474,7 @@ fn outcome_name(end: &End) -> &'static str {
         End::Outcome(Outcome::Crashed { .. }) => "crashed",
         End::Outcome(Outcome::TimedOut { .. }) => "timeout",
         End::Interrupted => "interrupted",
+        End::Px4Gone => "px4_gone",
     }
 }
 
@@ -466,7 +491,7 @@ fn outcome_json(end: &End, world: &World, seed: u64, sim_time_s: f64) -> serde_j
         End::Outcome(Outcome::Crashed { t_s, .. }) | End::Outcome(Outcome::TimedOut { t_s }) => {
             Some(*t_s)
         }
-        End::Interrupted => None,
+        End::Interrupted | End::Px4Gone => None,
     };
     json!({
         "outcome": outcome_name(end),
@@ -509,6 +534,240 @@ fn outcome_text(end: &End, world: &World, sim_time_s: f64) -> String {
         s.push_str(&format!("; first tag visible {t:.2} s"));
     }
     s
+}
+
+mod px4_sim {
+    //! `--px4-sim`: the shell of the bridge to real PX4 ([`dynland_sitl::px4sim`]): TCP to PX4,
+    //! lockstep pacing at `--speed`, the ground vehicle over UDP, the camera as usual.
+
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+    use std::time::{Duration, Instant};
+
+    use dynland_sitl::link::tcp::SimListener;
+    use dynland_sitl::link::UdpLink;
+    use dynland_sitl::px4sim::{FromPx4, Px4SimBridge};
+    use dynland_sitl::{StepOutput, WorldStepper};
+    use mavlink::dialects::common::MavMessage;
+    use serde_json::json;
+
+    use super::{camera, loopback, outcome_json, outcome_text, Cli, End, RunError, MAX_LAG};
+    use std::process::ExitCode;
+
+    /// How long PX4 may stay silent in lockstep before the run ends, wall s.
+    const PX4_GONE_S: f64 = 10.0;
+
+    /// Runs the world as PX4's simulator until the outcome, SIGINT or PX4 leaving.
+    pub fn run(
+        cli: &Cli,
+        mut sim: WorldStepper,
+        camera_cfg: Option<&dynland_sitl::camera::CameraConfig>,
+    ) -> Result<ExitCode, RunError> {
+        if !(cli.px4_connect_timeout_s.is_finite() && cli.px4_connect_timeout_s > 0.0) {
+            return Err(RunError::Usage(format!(
+                "--px4-connect-timeout-s {} must be > 0",
+                cli.px4_connect_timeout_s
+            )));
+        }
+        let sensors = sim.world().scenario().sensors.clone().ok_or_else(|| {
+            RunError::Usage(format!(
+                "--px4-sim: scenario {} has no [sensors] section (the vehicle's IMU, magnetometer, \
+                 barometer and GPS; at least mag_declination_deg, mag_inclination_deg and \
+                 mag_strength_gauss at its origin)",
+                cli.scenario.display()
+            ))
+        })?;
+        let mut bridge = Px4SimBridge::new(&sensors, sim.world().geodetic_origin(), cli.seed);
+        let listener = SimListener::bind(loopback(cli.px4_sim_port))?;
+        let mut rover = UdpLink::bind(
+            "ground-vehicle",
+            loopback(0),
+            (cli.offboard_port != 0).then(|| loopback(cli.offboard_port)),
+        )?;
+        let mut cam = match (camera_cfg, sim.scene()) {
+            (Some(cfg), Some(scene)) => Some(camera::CameraShell::start(
+                loopback(cli.camera_port),
+                cfg,
+                scene,
+                cli.seed,
+            )?),
+            _ => None,
+        };
+        let stop = Arc::new(AtomicBool::new(false));
+        let s2 = Arc::clone(&stop);
+        ctrlc::set_handler(move || s2.store(true, Ordering::SeqCst))?;
+        let scenario_name = sim.world().scenario().name.clone();
+        eprintln!(
+            "{}",
+            json!({
+                "event": "ready",
+                "mode": "px4-sim",
+                "scenario": scenario_name,
+                "seed": cli.seed,
+                "speed": cli.speed,
+                "px4_sim_port": listener.local_addr()?.port(),
+                "rover_local_port": rover.local_addr()?.port(),
+                "rover_peer": rover.peer().map(|a| a.to_string()),
+                "camera_port": cam.as_ref().map(|c| c.local_addr().port()),
+                "rover_sysid": cli.rover_sysid,
+                "hover_thrust": sim.world().hover_thrust_norm(),
+                "lockstep_step_s": bridge.step_s(),
+            })
+        );
+
+        // PX4 connects when its simulator_mavlink starts (a few seconds into its boot).
+        let t_wait = Instant::now();
+        let mut conn = loop {
+            if stop.load(Ordering::SeqCst) {
+                return finish(cli, &sim, &bridge, End::Interrupted, 0);
+            }
+            if let Some(c) = listener.accept(Duration::from_millis(100))? {
+                break c;
+            }
+            if t_wait.elapsed().as_secs_f64() > cli.px4_connect_timeout_s {
+                return Err(RunError::Usage(format!(
+                    "--px4-sim: PX4 did not connect to 127.0.0.1:{} within {} s (is PX4 SITL \
+                     started with a non-SIH airframe, PX4_SIMULATOR unset?)",
+                    cli.px4_sim_port, cli.px4_connect_timeout_s
+                )));
+            }
+        };
+        if !cli.quiet {
+            eprintln!(
+                "{}",
+                json!({"event": "px4_connected", "peer": conn.peer().to_string()})
+            );
+        }
+
+        let dt = bridge.step_s();
+        let answer_wait = Duration::from_millis(cli.px4_answer_timeout_ms.max(1));
+        let mut rx = Vec::new();
+        let mut out = Vec::new();
+        let mut step = StepOutput::default();
+        let mut ending: Option<f64> = None;
+        let mut misses = 0u64;
+        let mut last_answer = Instant::now();
+        let mut was_armed = false;
+        let wall0 = Instant::now();
+        let mut wall_shift = Duration::ZERO;
+        let end = loop {
+            if stop.load(Ordering::SeqCst) {
+                break End::Interrupted;
+            }
+            if conn.closed() {
+                break End::Px4Gone;
+            }
+            // 1. The world one step on, under PX4's last outputs.
+            if let Some(a) = bridge.actuators() {
+                sim.set_actuators(a.armed, a.motors)?;
+                if a.armed != was_armed && !cli.quiet {
+                    let ev = if a.armed { "armed" } else { "disarmed" };
+                    eprintln!("{}", json!({"event": ev, "t_s": sim.time_s()}));
+                }
+                was_armed = a.armed;
+            }
+            sim.step(dt, &mut step)?;
+            let now = sim.time_s();
+            for (oh, om) in &step.rover {
+                rover.send(*oh, om)?;
+            }
+            if let (Some(c), Some(f)) = (cam.as_mut(), step.frame.as_ref()) {
+                c.publish(f);
+            }
+            // 2. Its sensors to PX4.
+            if bridge.connected() {
+                out.clear();
+                bridge.messages(sim.world(), &mut out);
+                for m in &out {
+                    let h = bridge.next_header();
+                    conn.queue(h, m)?;
+                }
+                conn.flush()?;
+            }
+            // 3. PX4's answer: in lockstep, wait for it (PX4's clock stands still meanwhile).
+            let lockstep = bridge.in_lockstep();
+            let before = bridge.stats().actuators;
+            let t_ask = Instant::now();
+            loop {
+                let wait = if lockstep {
+                    answer_wait.saturating_sub(t_ask.elapsed())
+                } else {
+                    Duration::ZERO
+                };
+                rx.clear();
+                conn.recv(wait, &mut rx)?;
+                for (_, m) in &rx {
+                    if let FromPx4::StateInterval { interval_s } = bridge.handle(m) {
+                        if !cli.quiet {
+                            eprintln!(
+                                "{}",
+                                json!({"event": "px4_state_interval", "interval_s": interval_s})
+                            );
+                        }
+                    }
+                    if matches!(m, MavMessage::HEARTBEAT(_)) && !cli.quiet {
+                        eprintln!("{}", json!({"event": "px4_heartbeat", "t_s": now}));
+                    }
+                }
+                let answered = bridge.stats().actuators > before;
+                if !lockstep || answered || conn.closed() || t_ask.elapsed() >= answer_wait {
+                    break;
+                }
+            }
+            if bridge.stats().actuators > before {
+                last_answer = Instant::now();
+            } else if lockstep {
+                misses += 1;
+                if misses <= 10 && !cli.quiet {
+                    eprintln!("{}", json!({"event": "px4_no_answer", "t_s": now}));
+                }
+                if last_answer.elapsed().as_secs_f64() > PX4_GONE_S {
+                    break End::Px4Gone;
+                }
+            }
+
+            if let Some(o) = sim.world().outcome() {
+                let t_end = *ending.get_or_insert(now + cli.linger_s);
+                if now + 1e-9 >= t_end {
+                    break End::Outcome(o);
+                }
+            }
+            // 4. Pace at `--speed` (lockstep only ever slows it).
+            let target = Duration::from_secs_f64(now / cli.speed) + wall_shift;
+            let elapsed = wall0.elapsed();
+            if target > elapsed {
+                std::thread::sleep(target - elapsed);
+            } else if elapsed - target > MAX_LAG {
+                wall_shift += elapsed - target;
+            }
+        };
+        finish(cli, &sim, &bridge, end, misses)
+    }
+
+    fn finish(
+        cli: &Cli,
+        sim: &WorldStepper,
+        bridge: &Px4SimBridge,
+        end: End,
+        misses: u64,
+    ) -> Result<ExitCode, RunError> {
+        let t = sim.time_s();
+        let mut report = outcome_json(&end, sim.world(), cli.seed, t);
+        if let Some(o) = report.as_object_mut() {
+            o.insert("px4_sim".into(), json!(bridge.stats()));
+            o.insert("px4_missed_steps".into(), json!(misses));
+        }
+        if cli.json {
+            println!("{report}");
+        } else {
+            println!("{}", outcome_text(&end, sim.world(), t));
+        }
+        Ok(match end {
+            End::Outcome(o) if o.is_landed() => ExitCode::SUCCESS,
+            End::Interrupted => ExitCode::SUCCESS,
+            _ => ExitCode::from(1),
+        })
+    }
 }
 
 mod camera {

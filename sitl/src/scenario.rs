@@ -66,6 +66,11 @@ pub struct Scenario {
     /// default camera. A `--camera-config` file given to the simulator replaces it.
     #[serde(default)]
     pub camera: Option<crate::camera::CameraConfig>,
+    /// The vehicle's own sensors as a real PX4 sees them through its simulator interface
+    /// (`[sensors]`, used by `dynland-sitl --px4-sim`, see [`crate::px4sim`]); absent: that mode
+    /// cannot run the scenario (the magnetic field depends on where the origin is).
+    #[serde(default)]
+    pub sensors: Option<SensorsConfig>,
 }
 
 /// Integration settings.
@@ -429,6 +434,258 @@ pub struct AutopilotConfig {
     pub local_clock_offset_max_s: f64,
 }
 
+/// The vehicle's IMU, magnetometer, barometer and GPS receiver, as sent to a real PX4 in
+/// HIL_SENSOR and HIL_GPS ([`crate::px4sim`] has the models). Every key but the magnetic field
+/// has a default (the values below, chosen for a small quadrotor's flight controller: MEMS IMU
+/// datasheet noise plus rotor vibration, a u-blox M8/M9-class receiver).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorsConfig {
+    /// IMU rate, Hz: one HIL_SENSOR per lockstep step (PX4's IMU_INTEG_RATE in SITL: 250).
+    #[serde(default = "SensorsConfig::d_imu_rate")]
+    pub imu_rate_hz: f64,
+    /// Magnetometer rate, Hz.
+    #[serde(default = "SensorsConfig::d_mag_rate")]
+    pub mag_rate_hz: f64,
+    /// Barometer rate, Hz.
+    #[serde(default = "SensorsConfig::d_baro_rate")]
+    pub baro_rate_hz: f64,
+    /// GPS rate, Hz.
+    #[serde(default = "SensorsConfig::d_gps_rate")]
+    pub gps_rate_hz: f64,
+    /// Accelerometer white noise density, m/s^2 per square root of a hertz.
+    #[serde(default = "SensorsConfig::d_accel_nd")]
+    pub accel_noise_density_mps2_per_sqrt_hz: f64,
+    /// Accelerometer vibration from the rotors (white, per sample, per axis, at full thrust
+    /// scaled by the collective), 1 sigma, m/s^2.
+    #[serde(default = "SensorsConfig::d_accel_vib")]
+    pub accel_vibration_mps2: f64,
+    /// Accelerometer turn-on bias per axis, 1 sigma, m/s^2.
+    #[serde(default = "SensorsConfig::d_accel_bias")]
+    pub accel_bias_sigma_mps2: f64,
+    /// Accelerometer bias random walk, m/s^3 per square root of a hertz.
+    #[serde(default = "SensorsConfig::d_accel_walk")]
+    pub accel_bias_walk_mps3_per_sqrt_hz: f64,
+    /// Gyroscope white noise density, rad/s per square root of a hertz.
+    #[serde(default = "SensorsConfig::d_gyro_nd")]
+    pub gyro_noise_density_radps_per_sqrt_hz: f64,
+    /// Gyroscope vibration (white, per sample, per axis, at full thrust scaled by the
+    /// collective), 1 sigma, rad/s.
+    #[serde(default = "SensorsConfig::d_gyro_vib")]
+    pub gyro_vibration_radps: f64,
+    /// Gyroscope turn-on bias per axis, 1 sigma, rad/s.
+    #[serde(default = "SensorsConfig::d_gyro_bias")]
+    pub gyro_bias_sigma_radps: f64,
+    /// Gyroscope bias random walk, rad/s^2 per square root of a hertz.
+    #[serde(default = "SensorsConfig::d_gyro_walk")]
+    pub gyro_bias_walk_radps2_per_sqrt_hz: f64,
+    /// Magnetic declination at the origin (east of true north positive), degrees in the file.
+    #[serde(rename = "mag_declination_deg", deserialize_with = "deg_to_rad")]
+    pub mag_declination_rad: f64,
+    /// Magnetic inclination at the origin (down positive), degrees in the file.
+    #[serde(rename = "mag_inclination_deg", deserialize_with = "deg_to_rad")]
+    pub mag_inclination_rad: f64,
+    /// Total field strength at the origin, gauss.
+    pub mag_strength_gauss: f64,
+    /// Magnetometer white noise per sample and axis, 1 sigma, gauss.
+    #[serde(default = "SensorsConfig::d_mag_noise")]
+    pub mag_noise_gauss: f64,
+    /// Residual hard-iron offset per axis after calibration, 1 sigma, gauss.
+    #[serde(default = "SensorsConfig::d_mag_bias")]
+    pub mag_bias_sigma_gauss: f64,
+    /// Barometer white noise per sample, 1 sigma, as altitude, m.
+    #[serde(default = "SensorsConfig::d_baro_noise")]
+    pub baro_noise_m: f64,
+    /// Barometer offset at boot, 1 sigma, as altitude, m (the weather and the sensor's offset).
+    #[serde(default = "SensorsConfig::d_baro_offset")]
+    pub baro_offset_sigma_m: f64,
+    /// Barometer random-walk drift, m per square root of a second.
+    #[serde(default = "SensorsConfig::d_baro_drift")]
+    pub baro_drift_m_per_sqrt_s: f64,
+    /// GPS position white noise per fix, per horizontal axis, 1 sigma, m (vertical: twice).
+    #[serde(default = "SensorsConfig::d_gps_noise")]
+    pub gps_pos_noise_m: f64,
+    /// GPS position error (Gauss-Markov) per horizontal axis, 1 sigma, m (vertical: twice).
+    #[serde(default = "SensorsConfig::d_gps_bias")]
+    pub gps_pos_bias_sigma_m: f64,
+    /// Correlation time of the GPS position error, s.
+    #[serde(default = "SensorsConfig::d_gps_bias_tau")]
+    pub gps_pos_bias_tau_s: f64,
+    /// GPS velocity white noise per fix and axis, 1 sigma, m/s.
+    #[serde(default = "SensorsConfig::d_gps_vel_noise")]
+    pub gps_vel_noise_mps: f64,
+    /// The receiver's reported horizontal accuracy (HIL_GPS eph), m.
+    #[serde(default = "SensorsConfig::d_gps_eph")]
+    pub gps_eph_m: f64,
+    /// The receiver's reported vertical accuracy (HIL_GPS epv), m.
+    #[serde(default = "SensorsConfig::d_gps_epv")]
+    pub gps_epv_m: f64,
+    /// Satellites reported.
+    #[serde(default = "SensorsConfig::d_gps_sats")]
+    pub gps_satellites: u8,
+}
+
+impl SensorsConfig {
+    fn d_imu_rate() -> f64 {
+        250.0
+    }
+    fn d_mag_rate() -> f64 {
+        100.0
+    }
+    fn d_baro_rate() -> f64 {
+        50.0
+    }
+    fn d_gps_rate() -> f64 {
+        10.0
+    }
+    fn d_accel_nd() -> f64 {
+        0.002
+    }
+    fn d_accel_vib() -> f64 {
+        0.3
+    }
+    fn d_accel_bias() -> f64 {
+        0.05
+    }
+    fn d_accel_walk() -> f64 {
+        0.003
+    }
+    fn d_gyro_nd() -> f64 {
+        2.0e-4
+    }
+    fn d_gyro_vib() -> f64 {
+        0.02
+    }
+    fn d_gyro_bias() -> f64 {
+        0.005
+    }
+    fn d_gyro_walk() -> f64 {
+        4.0e-5
+    }
+    fn d_mag_noise() -> f64 {
+        0.005
+    }
+    fn d_mag_bias() -> f64 {
+        0.005
+    }
+    fn d_baro_noise() -> f64 {
+        0.1
+    }
+    fn d_baro_offset() -> f64 {
+        0.5
+    }
+    fn d_baro_drift() -> f64 {
+        0.01
+    }
+    fn d_gps_noise() -> f64 {
+        0.05
+    }
+    fn d_gps_bias() -> f64 {
+        0.3
+    }
+    fn d_gps_bias_tau() -> f64 {
+        60.0
+    }
+    fn d_gps_vel_noise() -> f64 {
+        0.05
+    }
+    fn d_gps_eph() -> f64 {
+        0.8
+    }
+    fn d_gps_epv() -> f64 {
+        1.2
+    }
+    fn d_gps_sats() -> u8 {
+        12
+    }
+
+    /// Checks every value against its range.
+    pub fn validate(&self) -> Result<(), InvalidValue> {
+        let rate = |k: &str, v: f64, hi: f64| check(&format!("sensors.{k}"), v, O(0.0), C(hi));
+        rate("imu_rate_hz", self.imu_rate_hz, 2000.0)?;
+        if !(100.0..=2000.0).contains(&self.imu_rate_hz) {
+            return Err(rule(
+                "sensors.imu_rate_hz",
+                self.imu_rate_hz,
+                "in [100, 2000] (PX4's EKF2 runs at the IMU rate; SITL: 250)",
+            ));
+        }
+        for (k, v) in [
+            ("mag_rate_hz", self.mag_rate_hz),
+            ("baro_rate_hz", self.baro_rate_hz),
+            ("gps_rate_hz", self.gps_rate_hz),
+        ] {
+            rate(k, v, self.imu_rate_hz)?;
+        }
+        let nonneg = |k: &str, v: f64, hi: f64| check(&format!("sensors.{k}"), v, C(0.0), C(hi));
+        nonneg(
+            "accel_noise_density_mps2_per_sqrt_hz",
+            self.accel_noise_density_mps2_per_sqrt_hz,
+            0.1,
+        )?;
+        nonneg("accel_vibration_mps2", self.accel_vibration_mps2, 5.0)?;
+        nonneg("accel_bias_sigma_mps2", self.accel_bias_sigma_mps2, 1.0)?;
+        nonneg(
+            "accel_bias_walk_mps3_per_sqrt_hz",
+            self.accel_bias_walk_mps3_per_sqrt_hz,
+            0.1,
+        )?;
+        nonneg(
+            "gyro_noise_density_radps_per_sqrt_hz",
+            self.gyro_noise_density_radps_per_sqrt_hz,
+            0.01,
+        )?;
+        nonneg("gyro_vibration_radps", self.gyro_vibration_radps, 0.5)?;
+        nonneg("gyro_bias_sigma_radps", self.gyro_bias_sigma_radps, 0.1)?;
+        nonneg(
+            "gyro_bias_walk_radps2_per_sqrt_hz",
+            self.gyro_bias_walk_radps2_per_sqrt_hz,
+            0.01,
+        )?;
+        check_deg(
+            "sensors.mag_declination_deg",
+            self.mag_declination_rad,
+            C(-180.0),
+            C(180.0),
+        )?;
+        check_deg(
+            "sensors.mag_inclination_deg",
+            self.mag_inclination_rad,
+            C(-90.0),
+            C(90.0),
+        )?;
+        check(
+            "sensors.mag_strength_gauss",
+            self.mag_strength_gauss,
+            C(0.2),
+            C(0.7),
+        )?;
+        nonneg("mag_noise_gauss", self.mag_noise_gauss, 0.1)?;
+        nonneg("mag_bias_sigma_gauss", self.mag_bias_sigma_gauss, 0.1)?;
+        nonneg("baro_noise_m", self.baro_noise_m, 5.0)?;
+        nonneg("baro_offset_sigma_m", self.baro_offset_sigma_m, 20.0)?;
+        nonneg("baro_drift_m_per_sqrt_s", self.baro_drift_m_per_sqrt_s, 1.0)?;
+        nonneg("gps_pos_noise_m", self.gps_pos_noise_m, 10.0)?;
+        nonneg("gps_pos_bias_sigma_m", self.gps_pos_bias_sigma_m, 10.0)?;
+        check(
+            "sensors.gps_pos_bias_tau_s",
+            self.gps_pos_bias_tau_s,
+            O(0.0),
+            C(3600.0),
+        )?;
+        nonneg("gps_vel_noise_mps", self.gps_vel_noise_mps, 5.0)?;
+        check("sensors.gps_eph_m", self.gps_eph_m, O(0.0), C(100.0))?;
+        check("sensors.gps_epv_m", self.gps_epv_m, O(0.0), C(100.0))?;
+        check(
+            "sensors.gps_satellites",
+            f64::from(self.gps_satellites),
+            C(0.0),
+            C(64.0),
+        )?;
+        Ok(())
+    }
+}
+
 /// How an interval bound is checked.
 #[derive(Clone, Copy)]
 enum Bound {
@@ -530,6 +787,9 @@ impl Scenario {
                     allowed: other.to_string(),
                 },
             })?;
+        }
+        if let Some(sn) = &self.sensors {
+            sn.validate()?;
         }
         let s = &self.sim;
         check("sim.max_substep_s", s.max_substep_s, O(0.0), C(1.0 / 500.0))?;

@@ -65,6 +65,10 @@ pub struct StepperConfig {
     pub rover: RoverConfig,
     /// The camera model (its frame rate schedules the frames); `None`: no camera.
     pub camera: Option<CameraConfig>,
+    /// A real autopilot flies the vehicle at motor level ([`WorldStepper::set_actuators`], PX4's
+    /// simulator interface, [`crate::px4sim`]): the emulated PX4 is off (no telemetry, no
+    /// replies, its setpoint unused).
+    pub external_autopilot: bool,
 }
 
 impl Default for StepperConfig {
@@ -74,6 +78,7 @@ impl Default for StepperConfig {
             px4_hover_from_world: true,
             rover: RoverConfig::default(),
             camera: Some(CameraConfig::default()),
+            external_autopilot: false,
         }
     }
 }
@@ -134,6 +139,7 @@ pub struct WorldStepper {
     ekf: Option<EkfErrors>,
     rover: RoverEmulator,
     camera: Option<CameraSchedule>,
+    external: bool,
 }
 
 impl WorldStepper {
@@ -184,6 +190,7 @@ impl WorldStepper {
             ekf,
             rover,
             camera,
+            external: cfg.external_autopilot,
         })
     }
 
@@ -208,32 +215,48 @@ impl WorldStepper {
     }
 
     /// One message from the app (or a GCS) at the current time; the autopilot's replies.
+    /// (None with an external autopilot.)
     pub fn handle(&mut self, from: &MavHeader, msg: &MavMessage) -> Vec<Outgoing> {
+        if self.external {
+            return Vec::new();
+        }
         self.px4.handle(self.world.time_s(), from, msg)
+    }
+
+    /// An external autopilot's outputs (`external_autopilot`): armed, and the motor commands
+    /// 0..1 in PX4's quad-X order, held until the next call.
+    pub fn set_actuators(&mut self, armed: bool, motors: [f64; 4]) -> Result<(), SitlError> {
+        self.world.set_motor_commands(motors)?;
+        self.world.set_armed(armed);
+        Ok(())
     }
 
     /// One step of `dt_s` (module docs); `out` is cleared first.
     pub fn step(&mut self, dt_s: f64, out: &mut StepOutput) -> Result<(), SitlError> {
         out.clear();
-        out.events.extend(self.px4.take_events());
-        self.world.set_armed(self.px4.armed());
-        // A setpoint the world rejects keeps the previous one (the shells log nothing more).
-        let _ = self
-            .world
-            .set_setpoint(to_world_setpoint(&self.px4.attitude_command()));
+        if !self.external {
+            out.events.extend(self.px4.take_events());
+            self.world.set_armed(self.px4.armed());
+            // A setpoint the world rejects keeps the previous one (the shells log nothing more).
+            let _ = self
+                .world
+                .set_setpoint(to_world_setpoint(&self.px4.attitude_command()));
+        }
         self.world.step(dt_s)?;
         let now = self.world.time_s();
-        let truth = truth_of(&self.world, &self.origin);
-        let estimate = match self.ekf.as_mut() {
-            Some(e) => {
-                e.advance(dt_s);
-                let mut est = e.estimate(&truth);
-                est.global = Some(global_of(&self.origin, &est.p_ned_m));
-                est
-            }
-            None => truth,
-        };
-        out.autopilot.extend(self.px4.tick(now, &estimate));
+        if !self.external {
+            let truth = truth_of(&self.world, &self.origin);
+            let estimate = match self.ekf.as_mut() {
+                Some(e) => {
+                    e.advance(dt_s);
+                    let mut est = e.estimate(&truth);
+                    est.global = Some(global_of(&self.origin, &est.p_ned_m));
+                    est
+                }
+                None => truth,
+            };
+            out.autopilot.extend(self.px4.tick(now, &estimate));
+        }
         out.rover.extend(self.rover.tick(now));
         while let Some(fix) = self.world.poll_gps() {
             let p = Vector3::new(fix.p_ne_m.x, fix.p_ne_m.y, fix.d_m);

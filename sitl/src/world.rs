@@ -117,6 +117,9 @@ pub struct World {
     x: RigidState,
     a_ned_mps2: Vector3<f64>,
     motor_cmd_n: Vector4<f64>,
+    /// Per-motor commands of an external autopilot (0..1, PX4 quad-X order); `None`: the
+    /// built-in attitude loop flies the setpoint.
+    motor_override: Option<Vector4<f64>>,
     contact: Contact,
     armed: bool,
     setpoint: AttitudeSetpoint,
@@ -205,6 +208,7 @@ impl World {
             x,
             a_ned_mps2: Vector3::zeros(),
             motor_cmd_n: Vector4::zeros(),
+            motor_override: None,
             contact: Contact::Ground {
                 p_ne_m: p_ne,
                 yaw_rad: scenario.quad.start_yaw_rad,
@@ -287,6 +291,26 @@ impl World {
             ..sp
         };
         Ok(())
+    }
+
+    /// Hands the motors to an external autopilot (a real PX4 through its simulator interface):
+    /// from now on, while armed, motor i's thrust command is `u[i]` (0..1, clamped) times the
+    /// motor's maximum thrust (linear, as PX4's THR_MDL_FAC = 0 assumes), times the battery's
+    /// thrust scale; the built-in attitude loop and the setpoint are no longer used. Order: PX4's
+    /// quad X (front-right, rear-left, front-left, rear-right).
+    pub fn set_motor_commands(&mut self, u: [f64; 4]) -> Result<(), SitlError> {
+        if !u.iter().all(|v| v.is_finite()) {
+            return Err(SitlError::NonFinite {
+                what: "motor commands",
+            });
+        }
+        self.motor_override = Some(Vector4::from(u).map(|v| v.clamp(0.0, 1.0)));
+        Ok(())
+    }
+
+    /// Whether an external autopilot drives the motors ([`Self::set_motor_commands`]).
+    pub fn motors_external(&self) -> bool {
+        self.motor_override.is_some()
     }
 
     /// The current setpoint.
@@ -456,7 +480,9 @@ impl World {
         let plat0 = self.gv.pose();
         let airborne = matches!(self.contact, Contact::Airborne);
         let q = UnitQuaternion::new_normalize(self.x.q_ned_frd);
-        self.motor_cmd_n = if self.armed {
+        self.motor_cmd_n = if let (true, Some(u)) = (self.armed, self.motor_override) {
+            u * self.model.motor_max_n * self.thrust_scale()
+        } else if self.armed {
             let tau = self.ctrl.update(
                 &self.model,
                 &q,

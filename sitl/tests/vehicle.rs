@@ -16,6 +16,7 @@ fn stepper(name: &str, seed: u64, hover_param: Option<f64>) -> WorldStepper {
             ..Px4Config::default()
         },
         camera: None,
+        external_autopilot: false,
         ..StepperConfig::default()
     };
     WorldStepper::new(&common::scenario(name), seed, &cfg).unwrap()

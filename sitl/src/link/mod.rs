@@ -3,6 +3,7 @@
 
 pub mod frames;
 pub mod signing;
+pub mod tcp;
 pub mod udp;
 
 use std::net::SocketAddr;

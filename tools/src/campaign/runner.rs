@@ -198,6 +198,7 @@ pub fn run_one(
                 ..RoverConfig::default()
             },
             camera: Some(opts.camera.clone()),
+            external_autopilot: false,
         },
     )?;
     let scene = sim
