@@ -27,6 +27,17 @@ pub struct DemoOptions {
     pub out_dir: PathBuf,
     /// Wall-time limit, s.
     pub time_limit_s: f64,
+    /// Fly real PX4 SITL firmware (inside dynland-sitl's world) instead of the emulated PX4.
+    pub px4: Option<Px4Run>,
+}
+
+/// Real PX4 SITL in the demo: the build and its instance.
+#[derive(Debug, Clone)]
+pub struct Px4Run {
+    /// The PX4 source tree holding `build/px4_sitl_default`.
+    pub dir: PathBuf,
+    /// The PX4 instance (ports 4560 + n, 14540 + n).
+    pub instance: u16,
 }
 
 /// What the demo prints with `--json`.
@@ -56,6 +67,17 @@ pub struct DemoOutcome {
     pub log: PathBuf,
     /// Plot.
     pub plot: Option<PathBuf>,
+    /// With real PX4: its console log and ULog.
+    pub px4: Option<Px4Files>,
+}
+
+/// Where a real PX4 run's files are.
+#[derive(Debug, Clone, Serialize)]
+pub struct Px4Files {
+    /// PX4's console output.
+    pub console: PathBuf,
+    /// Its ULog, if it wrote one.
+    pub ulog: Option<PathBuf>,
 }
 
 /// Errors of the demo.
@@ -70,6 +92,9 @@ pub enum DemoError {
     /// The app failed to set up.
     #[error(transparent)]
     App(#[from] dynland::app::fly::AppError),
+    /// Real PX4 could not be started.
+    #[error("PX4: {0}")]
+    Px4(#[from] crate::px4::Px4Error),
 }
 
 fn free_udp_port() -> Result<u16, DemoError> {
@@ -184,7 +209,25 @@ pub async fn run(opts: DemoOptions) -> Result<DemoOutcome, DemoError> {
         ))
     })?;
     let variant = opts.variant.unwrap_or(params.control.variant);
-    let app_port = free_udp_port()?;
+    let px4_ports = opts
+        .px4
+        .as_ref()
+        .map(|p| crate::px4::Px4Ports::of_instance(p.instance));
+    let app_port = match px4_ports {
+        // PX4 sends its offboard link to 14540 + n: the app must listen there.
+        Some(ports) => {
+            UdpSocket::bind(("127.0.0.1", ports.offboard_remote)).map_err(|e| {
+                DemoError::Sim(format!(
+                    "UDP port {} (PX4 instance {}'s offboard link) is busy: {e} (another app or \
+                     PX4 SITL running? pick --px4-instance)",
+                    ports.offboard_remote,
+                    ports.offboard_remote - 14540
+                ))
+            })?;
+            ports.offboard_remote
+        }
+        None => free_udp_port()?,
+    };
     let cam_port = free_tcp_port()?;
     params.app.autopilot = format!("udpin:127.0.0.1:{app_port}");
     params.camera.source = format!("sitl:127.0.0.1:{cam_port}");
@@ -203,8 +246,8 @@ pub async fn run(opts: DemoOptions) -> Result<DemoOutcome, DemoError> {
     let plot_path = log_path.with_extension("png");
 
     let bin = sitl_binary()?;
-    let child = Command::new(&bin)
-        .arg("--scenario")
+    let mut cmd = Command::new(&bin);
+    cmd.arg("--scenario")
         .arg(&scenario)
         .args([
             "--seed",
@@ -216,7 +259,17 @@ pub async fn run(opts: DemoOptions) -> Result<DemoOutcome, DemoError> {
         .args(["--offboard-port", &app_port.to_string()])
         .args(["--offboard-local-port", "0"])
         .args(["--camera-port", &cam_port.to_string()])
-        .args(["--linger-s", "3"])
+        .args(["--linger-s", "3"]);
+    if let Some(ports) = px4_ports {
+        let limit = dynland_sitl::Scenario::load(&scenario)
+            .map_err(|e| DemoError::Config(e.to_string()))?
+            .limits
+            .time_limit_s;
+        // PX4 boots inside the world's time (about 10 s before it is ready).
+        cmd.args(["--px4-sim", "--px4-sim-port", &ports.simulator.to_string()])
+            .args(["--time-limit-s", &(limit + 60.0).to_string()]);
+    }
+    let child = cmd
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -246,6 +299,13 @@ pub async fn run(opts: DemoOptions) -> Result<DemoOutcome, DemoError> {
             eprintln!("dynland-sitl: {l}");
         }
     });
+    let mut px4 = match &opts.px4 {
+        Some(p) => {
+            let run_dir = opts.out_dir.join(format!("px4-{stem}-seed{}", opts.seed));
+            Some(crate::px4::Px4Process::start(&p.dir, p.instance, &run_dir)?)
+        }
+        None => None,
+    };
     let report = fly(FlyOptions {
         params: params.clone(),
         log_path: log_path.clone(),
@@ -277,6 +337,13 @@ pub async fn run(opts: DemoOptions) -> Result<DemoOutcome, DemoError> {
         .rev()
         .find_map(|l| serde_json::from_str(l).ok())
         .unwrap_or(serde_json::Value::Null);
+    let px4_files = px4.as_mut().map(|p| {
+        p.stop();
+        Px4Files {
+            console: p.log.clone(),
+            ulog: p.ulog(),
+        }
+    });
     let landed = sim_json.get("outcome").and_then(|o| o.as_str()) == Some("landed");
     let num = |k: &str| sim_json.get(k).and_then(|v| v.as_f64());
     let plot = match dynland::plot::plot(&log_path, &plot_path) {
@@ -303,6 +370,7 @@ pub async fn run(opts: DemoOptions) -> Result<DemoOutcome, DemoError> {
         log: log_path,
         plot,
         app: report,
+        px4: px4_files,
     })
 }
 
@@ -331,6 +399,15 @@ pub struct DemoArgs {
     /// Print the outcome as one JSON object.
     #[arg(long)]
     pub json: bool,
+    /// Fly real PX4 SITL firmware inside the simulated world: DIR is a PX4 source tree with
+    /// `build/px4_sitl_default` (built by you, outside this repo). PX4 gets dynland's airframe
+    /// (`sitl/px4/`) and a fresh working directory under `--out`; dynland-sitl is its simulator
+    /// (`--px4-sim`). PX4's ports: 4560 + n, 14540 + n for instance n.
+    #[arg(long, value_name = "DIR")]
+    pub px4: Option<PathBuf>,
+    /// PX4 instance with `--px4`.
+    #[arg(long, default_value_t = 0)]
+    pub px4_instance: u16,
 }
 
 impl Default for DemoArgs {
@@ -344,6 +421,8 @@ impl Default for DemoArgs {
             out: PathBuf::from("out"),
             time_limit_s: 90.0,
             json: false,
+            px4: None,
+            px4_instance: 0,
         }
     }
 }
@@ -366,6 +445,10 @@ pub fn run_cli(a: DemoArgs) -> Result<bool, String> {
             variant: a.controller.map(Into::into),
             out_dir: a.out,
             time_limit_s: a.time_limit_s,
+            px4: a.px4.clone().map(|dir| Px4Run {
+                dir,
+                instance: a.px4_instance,
+            }),
         }))
         .map_err(|e| e.to_string())?;
     if a.json {

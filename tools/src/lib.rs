@@ -10,4 +10,5 @@
 pub mod bench;
 pub mod campaign;
 pub mod demo;
+pub mod px4;
 pub mod vision_bench;

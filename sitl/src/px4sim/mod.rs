@@ -26,7 +26,7 @@ use mavlink::dialects::common::{
     HIL_GPS_DATA, HIL_SENSOR_DATA, HIL_STATE_QUATERNION_DATA,
 };
 use mavlink::MavHeader;
-use nalgebra::Vector3;
+use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::geo::GeodeticOrigin;
 use crate::scenario::SensorsConfig;
@@ -102,6 +102,11 @@ pub struct Px4SimBridge {
     connected: bool,
     actuators: Option<Actuators>,
     stats: BridgeStats,
+    /// The truth at the previous HIL_SENSOR (attitude, velocity), for the step's IMU.
+    prev: Option<(UnitQuaternion<f64>, Vector3<f64>)>,
+    /// What the sensors' ranges clipped off so far (rotation, rad, and velocity change, m/s, in
+    /// the body frame), carried into the next samples.
+    carry: (Vector3<f64>, Vector3<f64>),
 }
 
 /// MAVLink system id the simulator's messages carry (PX4 ignores it; Gazebo Classic uses 1).
@@ -133,6 +138,8 @@ impl Px4SimBridge {
             connected: false,
             actuators: None,
             stats: BridgeStats::default(),
+            prev: None,
+            carry: (Vector3::zeros(), Vector3::zeros()),
         }
     }
 
@@ -224,9 +231,16 @@ impl Px4SimBridge {
         let time_usec = (t * 1e6).round().max(1.0) as u64;
         let s = world.quad_state();
         let collective = world.motor_state().collective_norm;
-        let imu = self
-            .sensors
-            .imu(&s.specific_force_frd_mps2, &s.omega_frd_radps, collective, self.step_s);
+        let (f_raw, w_raw) = step_imu_truth(self.prev, &s, self.step_s);
+        self.prev = Some((s.q_ned_frd, s.v_ned_mps));
+        // A contact's snap can exceed the ranges for one sample: what is clipped is carried
+        // into the next samples (as a landing gear's compliance spreads the impact), so that
+        // the integral PX4 takes stays the world's.
+        let dt = self.step_s;
+        let (f_frd, cf) = clip_carry(f_raw + self.carry.1 / dt, ACCEL_RANGE_MPS2, dt);
+        let (w_frd, cw) = clip_carry(w_raw + self.carry.0 / dt, GYRO_RANGE_RADPS, dt);
+        self.carry = (cw, cf);
+        let imu = self.sensors.imu(&f_frd, &w_frd, collective, self.step_s);
         let mut fields = HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_XACC
             | HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_YACC
             | HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_ZACC
@@ -340,6 +354,38 @@ impl Px4SimBridge {
             zacc: mg(f.z),
         }
     }
+}
+
+/// Largest rate PX4's simulated gyro 0 can carry (its int16 FIFO: 2000 deg/s), rad/s.
+pub const GYRO_RANGE_RADPS: f64 = 2000.0 * std::f64::consts::PI / 180.0;
+/// Largest specific force PX4's simulated accelerometer 0 can carry (16 g), m/s^2.
+pub const ACCEL_RANGE_MPS2: f64 = 16.0 * crate::quad::GRAVITY_MPS2;
+
+/// What an ideal IMU integrating over the step measures (module docs): the mean body rate
+/// ω = Log(q₀⁻¹ q₁) / Δt and the mean specific force f = R_mid^T ((v₁ - v₀) / Δt - g), so that
+/// PX4 integrating them gets the world's attitude and velocity change exactly, also across a
+/// contact (where the world snaps the vehicle onto the deck). Without a previous sample: the
+/// instantaneous truth.
+fn step_imu_truth(
+    prev: Option<(UnitQuaternion<f64>, Vector3<f64>)>,
+    s: &crate::world::QuadState,
+    dt_s: f64,
+) -> (Vector3<f64>, Vector3<f64>) {
+    let Some((q0, v0)) = prev.filter(|_| dt_s > 0.0) else {
+        return (s.specific_force_frd_mps2, s.omega_frd_radps);
+    };
+    let dq = q0.inverse() * s.q_ned_frd;
+    let w = dq.scaled_axis() / dt_s;
+    let q_mid = q0 * UnitQuaternion::from_scaled_axis(dq.scaled_axis() * 0.5);
+    let a_ned = (s.v_ned_mps - v0) / dt_s;
+    let f = q_mid.inverse() * (a_ned - Vector3::new(0.0, 0.0, crate::quad::GRAVITY_MPS2));
+    (f, w)
+}
+
+/// `x` clipped to +-`range` per axis, and what was clipped off times `dt_s`.
+fn clip_carry(x: Vector3<f64>, range: f64, dt_s: f64) -> (Vector3<f64>, Vector3<f64>) {
+    let c = x.map(|v| v.clamp(-range, range));
+    (c, (x - c) * dt_s)
 }
 
 /// The next due time of a stream at `rate_hz` after it fired at `t` (its schedule `due`; a late
