@@ -23,6 +23,10 @@ pub enum CrashReason {
     /// above it or moved off its bounds) before it was disarmed there and the confirmation time
     /// had passed.
     BouncedOff,
+    /// Resting on the deck or the ground, the motors fought the contact: saturated, with a
+    /// roll or pitch moment that flips the frame over (a flight controller that did not know
+    /// it was down).
+    TippedOver,
 }
 
 /// Kinematics of a touchdown on the deck.

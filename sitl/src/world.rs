@@ -20,6 +20,13 @@ use crate::wind::WindField;
 const FLOWN_CLEARANCE_M: f64 = 0.2;
 /// Penetration below a surface that counts as contact, m.
 const CONTACT_EPS_M: f64 = 1e-9;
+/// Tip-over test: how long the flipping moment must last, s.
+pub const TIP_OVER_S: f64 = 0.3;
+/// Tip-over test: the roll or pitch angular acceleration the motors' moment would give, rad/s^2.
+pub const TIP_ALPHA_RADPS2: f64 = 40.0;
+/// Tip-over test: a lift-off this short before still counts as resting (a wound-up controller
+/// hops the frame off and back onto its feet), s.
+pub const TIP_RECONTACT_S: f64 = 0.05;
 /// Distance from P within which the plate collision is checked, m.
 const PLATE_CHECK_RADIUS_M: f64 = 1.5;
 
@@ -130,6 +137,11 @@ pub struct World {
     touchdown: Option<Touchdown>,
     /// Since when the quad is disarmed on the deck after `touchdown`, s.
     disarmed_on_deck_s: Option<f64>,
+    /// How long the motors have been saturated against a surface contact with a flipping
+    /// moment (the tip-over test), s.
+    tipping_s: f64,
+    /// The last time the quad was resting on a surface, s.
+    last_contact_s: Option<f64>,
     outcome: Option<Outcome>,
 }
 
@@ -220,6 +232,8 @@ impl World {
             first_tag_visible_s: None,
             touchdown: None,
             disarmed_on_deck_s: None,
+            tipping_s: 0.0,
+            last_contact_s: None,
             outcome: None,
             model,
             scn: scenario.clone(),
@@ -531,6 +545,7 @@ impl World {
                 self.mark_liftoff();
             }
         }
+        self.check_tip_over(h);
         if let Some(b) = self.battery.as_mut() {
             let load = if self.armed {
                 self.x.motor_n.sum() / (self.model.mass_kg * GRAVITY_MPS2)
@@ -563,6 +578,43 @@ impl World {
             };
             self.model.ground_effect_gain(Some(height))
         })
+    }
+
+    /// Tip-over: the world holds a resting quad level (its feet on the surface), which a flight
+    /// controller that does not know it is down can fight without end (real PX4 SITL's rate
+    /// integrators wind up, two motors go to full and two to zero: a real frame flips over).
+    /// When the quad rests on a surface (or left it less than [`TIP_RECONTACT_S`] ago) with a
+    /// motor saturated and a roll or pitch moment that would spin it at more than
+    /// [`TIP_ALPHA_RADPS2`], for [`TIP_OVER_S`], it is a crash (`TippedOver`).
+    fn check_tip_over(&mut self, h: f64) {
+        if !matches!(self.contact, Contact::Airborne) {
+            self.last_contact_s = Some(self.t_s);
+        }
+        let near = self
+            .last_contact_s
+            .is_some_and(|t| self.t_s - t <= TIP_RECONTACT_S);
+        if !(self.armed && self.has_flown && near && self.outcome.is_none()) {
+            self.tipping_s = 0.0;
+            return;
+        }
+        let fmax = self.model.motor_max_n * self.thrust_scale();
+        let saturated = self
+            .motor_cmd_n
+            .iter()
+            .any(|f| *f >= 0.98 * fmax || *f <= 0.02 * fmax);
+        let tau = self.model.motor_torque(&self.motor_cmd_n);
+        let alpha = (tau.x / self.model.inertia_kgm2.x)
+            .abs()
+            .max((tau.y / self.model.inertia_kgm2.y).abs());
+        if saturated && alpha > TIP_ALPHA_RADPS2 {
+            self.tipping_s += h;
+            if self.tipping_s >= TIP_OVER_S - 1e-9 {
+                let td = self.touchdown;
+                self.crash(CrashReason::TippedOver, td);
+            }
+        } else {
+            self.tipping_s = 0.0;
+        }
     }
 
     /// After a soft first touchdown: Landed once disarmed on the deck for `landed_confirm_s`;

@@ -320,16 +320,25 @@ pub async fn run(opts: DemoOptions) -> Result<DemoOutcome, DemoError> {
         .stdout
         .take()
         .ok_or_else(|| DemoError::Sim("no stdout".into()))?;
-    let wait = tokio::task::spawn_blocking(move || {
+    let mut wait = tokio::task::spawn_blocking(move || {
         let mut s = String::new();
         let _ = stdout.read_to_string(&mut s);
         s
     });
-    let out = match tokio::time::timeout(Duration::from_secs(20), wait).await {
+    // Still running (no outcome yet, e.g. the app handed back and PX4 holds in the air): SIGINT
+    // makes it print the truth as it stands.
+    let out = match tokio::time::timeout(Duration::from_secs(10), &mut wait).await {
         Ok(Ok(s)) => s,
         _ => {
-            let _ = sim.child.kill();
-            String::new()
+            let pid = sim.child.id().to_string();
+            let _ = Command::new("kill").args(["-INT", &pid]).status();
+            match tokio::time::timeout(Duration::from_secs(10), &mut wait).await {
+                Ok(Ok(s)) => s,
+                _ => {
+                    let _ = sim.child.kill();
+                    String::new()
+                }
+            }
         }
     };
     let sim_json: serde_json::Value = out
@@ -408,6 +417,12 @@ pub struct DemoArgs {
     /// PX4 instance with `--px4`.
     #[arg(long, default_value_t = 0)]
     pub px4_instance: u16,
+    /// Run the demo once per seed of this range (`A..B`, B excluded), one after the other (with
+    /// `--px4`: real PX4 firmware, in lockstep at wall speed); one JSON line per seed goes to
+    /// `--out`/demo-seeds.jsonl and a summary is printed (landed, landing time from the first
+    /// detection, wall time per run).
+    #[arg(long, value_name = "A..B")]
+    pub seeds: Option<String>,
 }
 
 impl Default for DemoArgs {
@@ -423,6 +438,7 @@ impl Default for DemoArgs {
             json: false,
             px4: None,
             px4_instance: 0,
+            seeds: None,
         }
     }
 }
@@ -437,20 +453,23 @@ pub fn run_cli(a: DemoArgs) -> Result<bool, String> {
         .params
         .clone()
         .unwrap_or_else(|| default_params_for(&a.scenario));
-    let o = rt
-        .block_on(run(DemoOptions {
-            params_file,
-            scenario: a.scenario.clone(),
-            seed: a.seed,
-            variant: a.controller.map(Into::into),
-            out_dir: a.out,
-            time_limit_s: a.time_limit_s,
-            px4: a.px4.clone().map(|dir| Px4Run {
-                dir,
-                instance: a.px4_instance,
-            }),
-        }))
-        .map_err(|e| e.to_string())?;
+    let opts = |seed: u64| DemoOptions {
+        params_file: params_file.clone(),
+        scenario: a.scenario.clone(),
+        seed,
+        variant: a.controller.map(Into::into),
+        out_dir: a.out.clone(),
+        time_limit_s: a.time_limit_s,
+        px4: a.px4.clone().map(|dir| Px4Run {
+            dir,
+            instance: a.px4_instance,
+        }),
+    };
+    if let Some(range) = &a.seeds {
+        let seeds = crate::campaign::parse_seed_range(range).map_err(|e| e.to_string())?;
+        return run_seeds(&rt, seeds, &a.out, opts);
+    }
+    let o = rt.block_on(run(opts(a.seed))).map_err(|e| e.to_string())?;
     if a.json {
         println!("{}", serde_json::to_string(&o).map_err(|e| e.to_string())?);
         return Ok(o.landed);
@@ -492,4 +511,86 @@ pub fn run_cli(a: DemoArgs) -> Result<bool, String> {
         println!("plot:                  {}", p.display());
     }
     Ok(o.landed)
+}
+
+/// `dynland demo --seeds A..B`: the demo per seed, in turn; `Ok(true)` when all landed.
+fn run_seeds(
+    rt: &tokio::runtime::Runtime,
+    seeds: std::ops::Range<u64>,
+    out_dir: &Path,
+    opts: impl Fn(u64) -> DemoOptions,
+) -> Result<bool, String> {
+    use std::io::Write;
+    std::fs::create_dir_all(out_dir).map_err(|e| format!("{}: {e}", out_dir.display()))?;
+    let jsonl = out_dir.join("demo-seeds.jsonl");
+    let mut file =
+        std::fs::File::create(&jsonl).map_err(|e| format!("{}: {e}", jsonl.display()))?;
+    let mut landed = 0usize;
+    let mut times = Vec::new();
+    let mut walls = Vec::new();
+    let mut sims = Vec::new();
+    let mut failures: Vec<String> = Vec::new();
+    let n = seeds.end.saturating_sub(seeds.start);
+    for seed in seeds {
+        let t0 = std::time::Instant::now();
+        let r = rt.block_on(run(opts(seed)));
+        let wall_s = t0.elapsed().as_secs_f64();
+        let line = match r {
+            Ok(o) => {
+                let sim_s = o.sim.get("sim_time_s").and_then(|v| v.as_f64());
+                if o.landed {
+                    landed += 1;
+                    times.extend(o.landing_time_s);
+                } else {
+                    failures.push(format!(
+                        "seed {seed}: {} ({}; app: {:?})",
+                        o.sim.get("outcome").and_then(|v| v.as_str()).unwrap_or("?"),
+                        o.sim
+                            .get("crash_reason")
+                            .and_then(|v| v.as_str())
+                            .unwrap_or("-"),
+                        o.app.end
+                    ));
+                }
+                walls.push(wall_s);
+                sims.extend(sim_s);
+                serde_json::json!({"seed": seed, "wall_s": wall_s, "demo": o})
+            }
+            Err(e) => {
+                failures.push(format!("seed {seed}: error: {e}"));
+                serde_json::json!({"seed": seed, "wall_s": wall_s, "error": e.to_string()})
+            }
+        };
+        writeln!(file, "{line}").map_err(|e| format!("{}: {e}", jsonl.display()))?;
+        eprintln!(
+            "dynland demo: seed {seed} done in {wall_s:.1} s wall ({landed} landed so far)"
+        );
+    }
+    let pct = |v: &mut Vec<f64>, q: f64| -> Option<f64> {
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_by(f64::total_cmp);
+        let i = ((v.len() - 1) as f64 * q).round() as usize;
+        v.get(i).copied()
+    };
+    let f = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.2} s"));
+    let wall_sum: f64 = walls.iter().sum();
+    let sim_sum: f64 = sims.iter().sum();
+    println!("landed:               {landed} / {n}");
+    println!(
+        "landing time:         median {}, p95 {} after the first detection",
+        f(pct(&mut times, 0.5)),
+        f(pct(&mut times, 0.95))
+    );
+    println!(
+        "wall time per run:    median {} (simulated / wall: {:.2})",
+        f(pct(&mut walls, 0.5)),
+        if wall_sum > 0.0 { sim_sum / wall_sum } else { 0.0 }
+    );
+    for l in &failures {
+        println!("  {l}");
+    }
+    println!("per seed:             {}", jsonl.display());
+    Ok(landed as u64 == n)
 }

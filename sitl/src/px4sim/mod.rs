@@ -231,16 +231,21 @@ impl Px4SimBridge {
         let time_usec = (t * 1e6).round().max(1.0) as u64;
         let s = world.quad_state();
         let collective = world.motor_state().collective_norm;
-        let (f_raw, w_raw) = step_imu_truth(self.prev, &s, self.step_s);
+        let (f_true, w_true) = step_imu_truth(self.prev, &s, self.step_s);
         self.prev = Some((s.q_ned_frd, s.v_ned_mps));
+        let noisy = self.sensors.imu(&f_true, &w_true, collective, self.step_s);
         // A contact's snap can exceed the ranges for one sample: what is clipped is carried
         // into the next samples (as a landing gear's compliance spreads the impact), so that
-        // the integral PX4 takes stays the world's.
+        // the integral PX4 takes stays the world's. The limits stay inside PX4's int16 packing
+        // (exactly 16 g or 2000 deg/s wraps around to the opposite sign).
         let dt = self.step_s;
-        let (f_frd, cf) = clip_carry(f_raw + self.carry.1 / dt, ACCEL_RANGE_MPS2, dt);
-        let (w_frd, cw) = clip_carry(w_raw + self.carry.0 / dt, GYRO_RANGE_RADPS, dt);
+        let (f_frd, cf) = clip_carry(noisy.accel_frd_mps2 + self.carry.1 / dt, ACCEL_CLIP_MPS2, dt);
+        let (w_frd, cw) = clip_carry(noisy.gyro_frd_radps + self.carry.0 / dt, GYRO_CLIP_RADPS, dt);
         self.carry = (cw, cf);
-        let imu = self.sensors.imu(&f_frd, &w_frd, collective, self.step_s);
+        let imu = sensors::ImuSample {
+            accel_frd_mps2: f_frd,
+            gyro_frd_radps: w_frd,
+        };
         let mut fields = HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_XACC
             | HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_YACC
             | HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_ZACC
@@ -360,6 +365,11 @@ impl Px4SimBridge {
 pub const GYRO_RANGE_RADPS: f64 = 2000.0 * std::f64::consts::PI / 180.0;
 /// Largest specific force PX4's simulated accelerometer 0 can carry (16 g), m/s^2.
 pub const ACCEL_RANGE_MPS2: f64 = 16.0 * crate::quad::GRAVITY_MPS2;
+/// What the simulator sends at most: 98 % of [`GYRO_RANGE_RADPS`] (PX4 packs the value into an
+/// int16 of 2000 / 32768 deg/s: the full range overflows to the opposite sign).
+pub const GYRO_CLIP_RADPS: f64 = 0.98 * GYRO_RANGE_RADPS;
+/// What the simulator sends at most: 98 % of [`ACCEL_RANGE_MPS2`] (int16 of g / 2048).
+pub const ACCEL_CLIP_MPS2: f64 = 0.98 * ACCEL_RANGE_MPS2;
 
 /// What an ideal IMU integrating over the step measures (module docs): the mean body rate
 /// ω = Log(q₀⁻¹ q₁) / Δt and the mean specific force f = R_mid^T ((v₁ - v₀) / Δt - g), so that
@@ -480,6 +490,59 @@ mod tests {
         assert!((99..=101).contains(&baro), "{baro}");
         assert!((19..=21).contains(&gps), "{gps}");
         assert!((399..=401).contains(&state), "{state}");
+    }
+
+    #[test]
+    fn a_touchdown_snap_reaches_the_integrated_gyro() {
+        // Given the quad tilted 15 deg nose down, sinking onto the deck centre, when the world
+        // snaps it level on contact (a 12 deg turn in one 4 ms step: 52 rad/s, beyond the
+        // gyro's range), then the bridge's noise-free step rates, clipped and carried, integrated
+        // as PX4 does, end at the world's attitude, and its step accelerations at the world's
+        // velocity (1 cm/s); no sample exceeds what PX4's int16 packing holds.
+        let (mut w, _) = world();
+        let plat = w.platform_pose();
+        let c = w.platform_geometry().deck_centre_plat_m();
+        let above = plat.plat_to_ned(&(c + Vector3::new(0.0, 0.0, -0.07)));
+        w.place_quad(crate::world::QuadInit {
+            p_ned_m: above,
+            v_ned_mps: Vector3::new(0.0, 0.0, 0.3),
+            q_ned_frd: UnitQuaternion::from_euler_angles(-0.13, -0.17, 0.5),
+            omega_frd_radps: Vector3::new(0.0, -1.0, 0.0),
+            thrust_norm: 0.3,
+        })
+        .unwrap();
+        let dt = 0.004;
+        let s0 = w.quad_state();
+        let mut q = s0.q_ned_frd;
+        let mut v = s0.v_ned_mps;
+        let mut prev = Some((s0.q_ned_frd, s0.v_ned_mps));
+        let mut carry = (Vector3::zeros(), Vector3::zeros());
+        let mut touched = false;
+        for _ in 0..100 {
+            w.step(dt).unwrap();
+            let s = w.quad_state();
+            touched |= s.contact != crate::world::ContactState::Airborne;
+            let (f, om) = step_imu_truth(prev, &s, dt);
+            prev = Some((s.q_ned_frd, s.v_ned_mps));
+            let (f, cf) = clip_carry(f + carry.1 / dt, ACCEL_CLIP_MPS2, dt);
+            let (om, cw) = clip_carry(om + carry.0 / dt, GYRO_CLIP_RADPS, dt);
+            carry = (cw, cf);
+            assert!(om.amax() <= GYRO_CLIP_RADPS && f.amax() <= ACCEL_CLIP_MPS2);
+            let q_mid = q * UnitQuaternion::from_scaled_axis(om * dt * 0.5);
+            q *= UnitQuaternion::from_scaled_axis(om * dt);
+            v += (q_mid * f + Vector3::new(0.0, 0.0, crate::quad::GRAVITY_MPS2)) * dt;
+        }
+        let s = w.quad_state();
+        assert!(touched, "the quad reached the deck");
+        // 0.3 deg: the integration composes 4 ms rotation vectors (the step's mean rate, as an
+        // IMU's delta angle); coning over a 40 deg/s yaw drifts by about 0.1 deg here.
+        assert!(
+            s.q_ned_frd.angle_to(&q).to_degrees() < 0.3,
+            "{:?} vs {:?}",
+            s.q_ned_frd.euler_angles(),
+            q.euler_angles()
+        );
+        assert!((s.v_ned_mps - v).norm() < 0.01, "{} vs {}", s.v_ned_mps, v);
     }
 
     #[test]
