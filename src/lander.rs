@@ -485,7 +485,19 @@ impl Lander {
         let Some(reference) = reference else {
             return out;
         };
-        let yaw = self.yaw_setpoint(&v.p_ned_m, platform.as_ref());
+        // Clear of the start point (the same height as the vertical estimate's): turning to face
+        // the platform while the feet are on the ground asks the autopilot for a yaw the ground
+        // holds back; real PX4 then winds its yaw rate integrator up and its allocator trades
+        // collective thrust for that yaw (two motors at full, two near idle: the take-off
+        // stalls). Until then the heading at the start is held.
+        let clear = self
+            .home_ned_m
+            .is_some_and(|h| h.z - v.p_ned_m.z > ADAPT_MIN_HEIGHT_M);
+        let yaw = if fsm_out.state == FlightState::StandBy && !clear {
+            self.home_yaw_rad
+        } else {
+            self.yaw_setpoint(&v.p_ned_m, platform.as_ref())
+        };
         let max_tilt_rad = match (fsm_out.state, platform.as_ref()) {
             // Only where the feet may meet the deck: a guarded vehicle is held above it and
             // needs its full tilt against the wind.
@@ -501,9 +513,6 @@ impl Lander {
         // The vertical estimate adapts both ways in free flight, clear of the start point; below
         // that, in Stand By, only towards more thrust (a vehicle that cannot lift off). On the
         // deck, at End and in a failsafe it is frozen.
-        let clear = self
-            .home_ned_m
-            .is_some_and(|h| h.z - v.p_ned_m.z > ADAPT_MIN_HEIGHT_M);
         let adapt = match fsm_out.state {
             FlightState::StandBy | FlightState::Search | FlightState::Landing if clear => {
                 Adapt::Full
@@ -1344,6 +1353,56 @@ mod tests {
         assert!(!m.modes.contains(&PlanMode::Landing), "modes {:?}", m.modes);
         assert_over_deck_box(&params, &m);
         assert!(m.lander.first_detection_s().is_some());
+    }
+
+    #[test]
+    fn given_the_platform_behind_when_on_the_ground_then_the_start_heading_is_held_until_clear() {
+        // Given the vehicle on the ground facing north and the platform's GPS fix south-west
+        // of it (a 135 deg turn to face it)
+        let params = Params::defaults().unwrap();
+        let mut lander = Lander::new(&params).unwrap();
+        let mut fixes = vec![PlatformMeasurement {
+            t_s: 0.0,
+            source: MeasurementSource::Gps,
+            p_ne_m: Vector2::new(-3.0, -3.0),
+            heading_rad: Some(0.0),
+            cov_p_m2: Matrix2::identity() * 0.09,
+            var_heading_rad2: 0.01,
+            p_d_m: None,
+            var_d_m2: 0.0,
+        }];
+        lander.observe_gps(0.0, &mut fixes);
+        let yaw_at = |lander: &mut Lander, t_s: f64, up_m: f64| {
+            let out = lander.update(
+                t_s,
+                &LanderInput {
+                    vehicle: Some(VehicleState {
+                        t_s,
+                        ..vehicle_at(Vector3::new(0.0, 0.0, -up_m), Vector3::zeros())
+                    }),
+                    measurements: &[],
+                    autopilot_landed: up_m == 0.0,
+                },
+            );
+            match out.command {
+                LanderCommand::Setpoint(sp) => {
+                    let x = sp.q_ned_frd * Vector3::x();
+                    (out.state, x.y.atan2(x.x))
+                }
+                other => panic!("no setpoint: {other:?}"),
+            }
+        };
+        // When it spins up on the ground, then the setpoint keeps the start heading (north):
+        // the ground holds the yaw back, and real PX4 would trade thrust for it
+        let (state, yaw) = yaw_at(&mut lander, 0.02, 0.0);
+        assert_eq!(state, FlightState::StandBy);
+        assert!(yaw.abs() < 1e-6, "yaw {yaw}");
+        let (_, yaw) = yaw_at(&mut lander, 0.04, ADAPT_MIN_HEIGHT_M - 0.05);
+        assert!(yaw.abs() < 1e-6, "yaw {yaw}");
+        // When it is clear of the start point, then it turns to face the platform
+        let (state, yaw) = yaw_at(&mut lander, 0.06, ADAPT_MIN_HEIGHT_M + 0.05);
+        assert_eq!(state, FlightState::StandBy);
+        assert!((yaw.to_degrees() + 135.0).abs() < 1.0, "yaw {}", yaw.to_degrees());
     }
 
     #[test]
