@@ -1402,7 +1402,11 @@ mod tests {
         // When it is clear of the start point, then it turns to face the platform
         let (state, yaw) = yaw_at(&mut lander, 0.06, ADAPT_MIN_HEIGHT_M + 0.05);
         assert_eq!(state, FlightState::StandBy);
-        assert!((yaw.to_degrees() + 135.0).abs() < 1.0, "yaw {}", yaw.to_degrees());
+        assert!(
+            (yaw.to_degrees() + 135.0).abs() < 1.0,
+            "yaw {}",
+            yaw.to_degrees()
+        );
     }
 
     #[test]

@@ -82,7 +82,9 @@ fn start_sim(extra: &[&str]) -> Sim {
             let _ = tx.send(line);
         }
     });
-    let line = rx.recv_timeout(Duration::from_secs(20)).expect("ready line");
+    let line = rx
+        .recv_timeout(Duration::from_secs(20))
+        .expect("ready line");
     let ready: serde_json::Value = serde_json::from_str(&line).expect("ready JSON");
     assert_eq!(ready["event"], "ready");
     assert_eq!(ready["mode"], "px4-sim");
@@ -178,12 +180,14 @@ impl FakePx4 {
         if armed {
             mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
         }
-        self.send(&MavMessage::HIL_ACTUATOR_CONTROLS(HIL_ACTUATOR_CONTROLS_DATA {
-            time_usec,
-            flags: HilActuatorControlsFlags::HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
-            controls,
-            mode,
-        }));
+        self.send(&MavMessage::HIL_ACTUATOR_CONTROLS(
+            HIL_ACTUATOR_CONTROLS_DATA {
+                time_usec,
+                flags: HilActuatorControlsFlags::HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
+                controls,
+                mode,
+            },
+        ));
     }
 
     /// Flies `steps` lockstep steps at `motors`; every message the simulator sent, in order.
@@ -273,7 +277,10 @@ fn at_rest_sensors_frames_units_and_lockstep() {
         .iter()
         .filter(|m| m.fields_updated.bits() & 0x1A00 == 0x1A00)
         .collect();
-    assert!(!baro.is_empty(), "PX4 takes baro only with bits 9, 11, 12 together");
+    assert!(
+        !baro.is_empty(),
+        "PX4 takes baro only with bits 9, 11, 12 together"
+    );
     let p = mean(baro.iter().map(|m| f64::from(m.abs_pressure)));
     // Origin 10 m AMSL, feet on the ground: the centre of mass 5 cm up; offset 1 sigma 0.5 m.
     let p_ref = isa_pressure_pa(10.05) / 100.0;
@@ -292,7 +299,10 @@ fn at_rest_sensors_frames_units_and_lockstep() {
     // Start point (-1.5, -2.7) m NE of the origin 42.36139 N, -71.09056 E (1e-5 deg ~ 1.1 m).
     let lat = f64::from(g.lat) * 1e-7;
     let lon = f64::from(g.lon) * 1e-7;
-    assert!((lat - (42.36139 - 1.5 / 111_000.0)).abs() < 2e-5, "lat {lat}");
+    assert!(
+        (lat - (42.36139 - 1.5 / 111_000.0)).abs() < 2e-5,
+        "lat {lat}"
+    );
     assert!(
         (lon - (-71.09056 - 2.7 / (111_000.0 * 42.36139f64.to_radians().cos()))).abs() < 3e-5,
         "lon {lon}"
@@ -351,7 +361,11 @@ fn motor_order_and_body_frame() {
             _ => None,
         })
         .collect();
-    assert!(*vz.last().unwrap() < -30, "climbing: vz {} cm/s", vz.last().unwrap());
+    assert!(
+        *vz.last().unwrap() < -30,
+        "climbing: vz {} cm/s",
+        vz.last().unwrap()
+    );
     let alts: Vec<i32> = climb
         .iter()
         .filter_map(|m| match m {
@@ -359,7 +373,10 @@ fn motor_order_and_body_frame() {
             _ => None,
         })
         .collect();
-    assert!(alts[alts.len() - 1] > alts[0] + 200, "GPS altitude rises: {alts:?}");
+    assert!(
+        alts[alts.len() - 1] > alts[0] + 200,
+        "GPS altitude rises: {alts:?}"
+    );
 
     let gyro = |msgs: &[MavMessage]| {
         let s = sensors(msgs);

@@ -562,9 +562,7 @@ fn run_seeds(
             }
         };
         writeln!(file, "{line}").map_err(|e| format!("{}: {e}", jsonl.display()))?;
-        eprintln!(
-            "dynland demo: seed {seed} done in {wall_s:.1} s wall ({landed} landed so far)"
-        );
+        eprintln!("dynland demo: seed {seed} done in {wall_s:.1} s wall ({landed} landed so far)");
     }
     let pct = |v: &mut Vec<f64>, q: f64| -> Option<f64> {
         if v.is_empty() {
@@ -586,7 +584,11 @@ fn run_seeds(
     println!(
         "wall time per run:    median {} (simulated / wall: {:.2})",
         f(pct(&mut walls, 0.5)),
-        if wall_sum > 0.0 { sim_sum / wall_sum } else { 0.0 }
+        if wall_sum > 0.0 {
+            sim_sum / wall_sum
+        } else {
+            0.0
+        }
     );
     for l in &failures {
         println!("  {l}");

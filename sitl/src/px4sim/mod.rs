@@ -22,8 +22,8 @@
 pub mod sensors;
 
 use mavlink::dialects::common::{
-    HilActuatorControlsFlags, HilSensorUpdatedFlags, MavCmd, MavMessage, MavModeFlag,
-    HIL_GPS_DATA, HIL_SENSOR_DATA, HIL_STATE_QUATERNION_DATA,
+    HilActuatorControlsFlags, HilSensorUpdatedFlags, MavCmd, MavMessage, MavModeFlag, HIL_GPS_DATA,
+    HIL_SENSOR_DATA, HIL_STATE_QUATERNION_DATA,
 };
 use mavlink::MavHeader;
 use nalgebra::{UnitQuaternion, Vector3};
@@ -192,7 +192,11 @@ impl Px4SimBridge {
                     if !v.is_finite() || !(-0.01..=1.01).contains(&v) {
                         bad = true;
                     }
-                    *m = if v.is_finite() { v.clamp(0.0, 1.0) } else { 0.0 };
+                    *m = if v.is_finite() {
+                        v.clamp(0.0, 1.0)
+                    } else {
+                        0.0
+                    };
                 }
                 if bad {
                     self.stats.bad_actuators += 1;
@@ -239,8 +243,16 @@ impl Px4SimBridge {
         // the integral PX4 takes stays the world's. The limits stay inside PX4's int16 packing
         // (exactly 16 g or 2000 deg/s wraps around to the opposite sign).
         let dt = self.step_s;
-        let (f_frd, cf) = clip_carry(noisy.accel_frd_mps2 + self.carry.1 / dt, ACCEL_CLIP_MPS2, dt);
-        let (w_frd, cw) = clip_carry(noisy.gyro_frd_radps + self.carry.0 / dt, GYRO_CLIP_RADPS, dt);
+        let (f_frd, cf) = clip_carry(
+            noisy.accel_frd_mps2 + self.carry.1 / dt,
+            ACCEL_CLIP_MPS2,
+            dt,
+        );
+        let (w_frd, cw) = clip_carry(
+            noisy.gyro_frd_radps + self.carry.0 / dt,
+            GYRO_CLIP_RADPS,
+            dt,
+        );
         self.carry = (cw, cf);
         let imu = sensors::ImuSample {
             accel_frd_mps2: f_frd,
@@ -325,7 +337,9 @@ impl Px4SimBridge {
 
         if let Some(dt) = self.state_interval_s {
             if t + eps >= self.next_state_s {
-                out.push(MavMessage::HIL_STATE_QUATERNION(self.truth_message(world, time_usec)));
+                out.push(MavMessage::HIL_STATE_QUATERNION(
+                    self.truth_message(world, time_usec),
+                ));
                 self.stats.hil_state += 1;
                 self.next_state_s = next_due(self.next_state_s, t, 1.0 / dt);
             }
@@ -338,7 +352,11 @@ impl Px4SimBridge {
         let g = self.origin.ned_to_geodetic(&s.p_ned_m);
         let q = s.q_ned_frd.into_inner();
         let air = (s.v_ned_mps - world.wind_at_quad()).norm();
-        let mg = |a: f64| (a / crate::quad::GRAVITY_MPS2 * 1000.0).round().clamp(-32767.0, 32767.0) as i16;
+        let mg = |a: f64| {
+            (a / crate::quad::GRAVITY_MPS2 * 1000.0)
+                .round()
+                .clamp(-32767.0, 32767.0) as i16
+        };
         let f: Vector3<f64> = s.specific_force_frd_mps2;
         HIL_STATE_QUATERNION_DATA {
             time_usec,
@@ -437,11 +455,12 @@ mod tests {
             match m {
                 MavMessage::HIL_SENSOR(s) => {
                     c.0 += 1;
-                    if s.fields_updated.contains(HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_XMAG) {
+                    if s.fields_updated
+                        .contains(HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_XMAG)
+                    {
                         c.1 += 1;
                     }
-                    if s
-                        .fields_updated
+                    if s.fields_updated
                         .contains(HilSensorUpdatedFlags::HIL_SENSOR_UPDATED_ABS_PRESSURE)
                     {
                         c.2 += 1;
@@ -561,7 +580,8 @@ mod tests {
             time_usec: 8000,
             flags: HilActuatorControlsFlags::HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP,
             controls,
-            mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED | MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED
+                | MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
         });
         let FromPx4::Actuators(a) = b.handle(&m) else {
             panic!("not actuators");

@@ -196,7 +196,9 @@ impl SensorModels {
         let n = self.normal3();
         let sigma = Vector3::new(1.0, 1.0, 2.0) * c.gps_pos_bias_sigma_m;
         self.gps_err_ned_m = self.gps_err_ned_m * a + sigma.component_mul(&n) * k;
-        let w = self.normal3().component_mul(&(Vector3::new(1.0, 1.0, 2.0) * c.gps_pos_noise_m));
+        let w = self
+            .normal3()
+            .component_mul(&(Vector3::new(1.0, 1.0, 2.0) * c.gps_pos_noise_m));
         GpsErrors {
             p_err_ned_m: self.gps_err_ned_m + w,
             v_err_ned_mps: self.normal3() * c.gps_vel_noise_mps,
@@ -253,13 +255,23 @@ mod tests {
             acc += m.accel_frd_mps2 / 250.0;
             gyr += m.gyro_frd_radps / 250.0;
         }
-        assert!((acc - f).amax() < 3.0 * c.accel_bias_sigma_mps2 + 0.02, "{acc}");
+        assert!(
+            (acc - f).amax() < 3.0 * c.accel_bias_sigma_mps2 + 0.02,
+            "{acc}"
+        );
         assert!(gyr.amax() < 3.0 * c.gyro_bias_sigma_radps + 0.002, "{gyr}");
         let b = s.mag(&UnitQuaternion::identity());
         let e = earth_field_ned_gauss(&c);
-        assert!((b - e).amax() < 3.0 * (c.mag_bias_sigma_gauss + c.mag_noise_gauss), "{b}");
+        assert!(
+            (b - e).amax() < 3.0 * (c.mag_bias_sigma_gauss + c.mag_noise_gauss),
+            "{b}"
+        );
         // Turned 90 deg right (east), the field's north part is on the body's -y.
-        let b90 = s.mag(&UnitQuaternion::from_euler_angles(0.0, 0.0, std::f64::consts::FRAC_PI_2));
+        let b90 = s.mag(&UnitQuaternion::from_euler_angles(
+            0.0,
+            0.0,
+            std::f64::consts::FRAC_PI_2,
+        ));
         assert!((b90.y + e.x).abs() < 3.0 * (c.mag_bias_sigma_gauss + c.mag_noise_gauss));
     }
 
