@@ -184,9 +184,9 @@ fn is_disconnect(e: &io::Error) -> bool {
 
 /// Length of the frame that starts at `buf[0]` (a start byte), if its header is there.
 fn frame_len(buf: &[u8]) -> Option<usize> {
-    match buf.first()? {
-        &STX_V1 => Some(8 + usize::from(*buf.get(1)?)),
-        &STX_V2 => {
+    match *buf.first()? {
+        STX_V1 => Some(8 + usize::from(*buf.get(1)?)),
+        STX_V2 => {
             let len = usize::from(*buf.get(1)?);
             let signed = buf.get(2)? & 0x01 != 0;
             Some(12 + len + if signed { 13 } else { 0 })
