@@ -584,7 +584,8 @@ impl World {
     /// controller that does not know it is down can fight without end (real PX4 SITL's rate
     /// integrators wind up, two motors go to full and two to zero: a real frame flips over).
     /// When the quad rests on a surface (or left it less than [`TIP_RECONTACT_S`] ago) with a
-    /// motor saturated and a roll or pitch moment that would spin it at more than
+    /// motor saturated and a roll or pitch moment that beats the restoring moment of the weight
+    /// left on the feet ((m g - T) times their half spread) and would spin it at more than
     /// [`TIP_ALPHA_RADPS2`], for [`TIP_OVER_S`], it is a crash (`TippedOver`).
     fn check_tip_over(&mut self, h: f64) {
         if !matches!(self.contact, Contact::Airborne) {
@@ -606,7 +607,12 @@ impl World {
         let alpha = (tau.x / self.model.inertia_kgm2.x)
             .abs()
             .max((tau.y / self.model.inertia_kgm2.y).abs());
-        if saturated && alpha > TIP_ALPHA_RADPS2 {
+        // The frame pivots on a line of feet when the moment beats what the weight the thrust
+        // leaves on them holds back: (m g - T) times the feet's half spread.
+        let rest_n = (self.model.mass_kg * GRAVITY_MPS2 - self.motor_cmd_n.sum()).max(0.0);
+        let half = self.model.feet_frd_m[0];
+        let pivots = tau.x.abs() > rest_n * half.y.abs() || tau.y.abs() > rest_n * half.x.abs();
+        if saturated && pivots && alpha > TIP_ALPHA_RADPS2 {
             self.tipping_s += h;
             if self.tipping_s >= TIP_OVER_S - 1e-9 {
                 let td = self.touchdown;

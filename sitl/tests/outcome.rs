@@ -447,3 +447,35 @@ fn a_small_hop_and_a_disarm_on_the_deck_is_landed() {
         w.outcome()
     );
 }
+
+/// Given the quad resting on the deck after a soft touchdown, when an external autopilot (real
+/// PX4 not knowing it is down) drives two motors to full and two nearly off with more than the
+/// weight in total, then it tips over (a crash within 0.3-0.4 s); when it instead holds idle
+/// with the same split at a tenth of the thrust (the weight pins the feet), it stays pending.
+#[test]
+fn fighting_the_deck_tips_over_but_idle_thrust_does_not() {
+    let s = calm_static();
+    let mut w = touched_down(&s);
+    let t0 = w.time_s();
+    // Front pair (1 front-right, 3 front-left) at full, rear pair near idle: pitch up.
+    w.set_motor_commands([1.0, 0.15, 1.0, 0.15]).unwrap();
+    let mut crash_t = None;
+    for _ in 0..1000 {
+        w.step(0.001).unwrap();
+        if let Some(o) = w.outcome() {
+            crash_t = Some(w.time_s());
+            assert_eq!(o.crash_reason(), Some(CrashReason::TippedOver), "{o:?}");
+            break;
+        }
+    }
+    let dt = crash_t.expect("tipped over") - t0;
+    assert!((0.29..0.45).contains(&dt), "after {dt} s");
+
+    let mut w = touched_down(&s);
+    w.set_motor_commands([0.1, 0.015, 0.1, 0.015]).unwrap();
+    for _ in 0..1000 {
+        w.step(0.001).unwrap();
+    }
+    assert!(w.outcome().is_none(), "{:?}", w.outcome());
+    assert!(w.pending_touchdown().is_some());
+}
