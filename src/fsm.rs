@@ -6,7 +6,6 @@
 //!  Search  --(tag bundle detected)--> Landing
 //!  Landing --(no detection for lost_detection_timeout_s, paper 0.8 s)--> Search
 //!  Landing --(distance to touchdown point and relative speed under thresholds)--> End
-//!  Search  --(the same, within SEARCH_END_MAX_DETECTION_AGE_S of a detection)--> End
 //!  any active state --(vehicle state stale, geofence)--> Failsafe
 //!  Search/Landing   --(estimator diverged, platform measurements stale,
 //!                      planner failing too long)--> Failsafe
@@ -21,11 +20,6 @@ use crate::planning::DeckBox;
 use nalgebra::Vector3;
 use serde::Serialize;
 use std::fmt;
-
-/// Search ends the flight on the End test only this soon after the last tag detection (the
-/// platform estimate still anchored by the tags), s: the camera loses the tags once the frame is
-/// down on the deck, and Landing's 0.8 s detection timeout has then put it back in Search.
-pub const SEARCH_END_MAX_DETECTION_AGE_S: f64 = 2.0;
 
 /// The FSM states.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -440,14 +434,6 @@ impl Fsm {
             }
             FlightState::Search => {
                 let t = input.last_detection_s?;
-                // Back in Search after the camera lost the tags by the deck, but already down
-                // on it (the tags are out of view from there): stop, do not fight the deck.
-                if now_s - t <= SEARCH_END_MAX_DETECTION_AGE_S {
-                    if let Some(end) = input.platform.and_then(|pf| self.touchdown(&v, &pf, input))
-                    {
-                        return Some(end);
-                    }
-                }
                 let fresh = now_s - t <= self.p.lost_detection_timeout_s;
                 fresh.then_some((
                     FlightState::Landing,
@@ -456,65 +442,50 @@ impl Fsm {
             }
             FlightState::Landing => {
                 let age_s = input.last_detection_s.map_or(f64::INFINITY, |t| now_s - t);
-                // Down on the deck while the tags dropped out of view: End, not Search.
-                if let Some(end) = input.platform.and_then(|pf| self.touchdown(&v, &pf, input)) {
-                    return Some(end);
-                }
                 if age_s > self.p.lost_detection_timeout_s {
                     return Some((
                         FlightState::Search,
                         TransitionReason::DetectionLost { age_s },
                     ));
                 }
-                None
+                let pf = input.platform?;
+                let target = self.touchdown_point_ned_m(&pf.state);
+                let horizontal_m = (v.p_ned_m - target).xy().norm();
+                // On the deck already (the land detector fired): stop, wherever on the deck.
+                if input.autopilot_landed && horizontal_m <= self.half_deck_m {
+                    return Some((
+                        FlightState::End,
+                        TransitionReason::AutopilotLanded {
+                            distance_m: horizontal_m,
+                        },
+                    ));
+                }
+                let distance_m = (v.p_ned_m - target).norm();
+                let v_pf = pf.state.v_ne_mps();
+                let v_rel = v.v_ned_mps - Vector3::new(v_pf.x, v_pf.y, 0.0);
+                let rel_speed_mps = v_rel.norm();
+                let height_m = -v.p_ned_m.z - self.deck_height_m;
+                // Where the feet will meet the deck: the drop carries the relative velocity.
+                let contact = v.p_ned_m + v_rel * self.p.end_lookahead_s;
+                // Low over the safe box (every foot on the deck, the rotors clear of the plate),
+                // slow, and level enough: never cut the motors while tilted (the frame would
+                // land on its side).
+                (height_m <= self.p.end_max_height_m
+                    && self.deck_box.contains(&pf.state, &v.p_ned_m)
+                    && self.deck_box.contains(&pf.state, &contact)
+                    && rel_speed_mps <= self.p.end_rel_speed_mps
+                    && v.tilt_rad <= self.p.end_max_tilt_rad)
+                    .then_some((
+                        FlightState::End,
+                        TransitionReason::Touchdown {
+                            distance_m,
+                            height_m,
+                            rel_speed_mps,
+                        },
+                    ))
             }
             FlightState::End | FlightState::Failsafe => None,
         }
-    }
-
-    /// The End test (Landing, and Search just after a detection): PX4's land detector says the
-    /// vehicle is down within the deck, or it is low over the deck's safe box, slow relative to
-    /// the platform and level enough.
-    fn touchdown(
-        &self,
-        v: &VehicleSnapshot,
-        pf: &PlatformSnapshot,
-        input: &FsmInput,
-    ) -> Option<(FlightState, TransitionReason)> {
-        let target = self.touchdown_point_ned_m(&pf.state);
-        let horizontal_m = (v.p_ned_m - target).xy().norm();
-        // On the deck already (the land detector fired): stop, wherever on the deck.
-        if input.autopilot_landed && horizontal_m <= self.half_deck_m {
-            return Some((
-                FlightState::End,
-                TransitionReason::AutopilotLanded {
-                    distance_m: horizontal_m,
-                },
-            ));
-        }
-        let distance_m = (v.p_ned_m - target).norm();
-        let v_pf = pf.state.v_ne_mps();
-        let v_rel = v.v_ned_mps - Vector3::new(v_pf.x, v_pf.y, 0.0);
-        let rel_speed_mps = v_rel.norm();
-        let height_m = -v.p_ned_m.z - self.deck_height_m;
-        // Where the feet will meet the deck: the drop carries the relative velocity.
-        let contact = v.p_ned_m + v_rel * self.p.end_lookahead_s;
-        // Low over the safe box (every foot on the deck, the rotors clear of the plate),
-        // slow, and level enough: never cut the motors while tilted (the frame would
-        // land on its side).
-        (height_m <= self.p.end_max_height_m
-            && self.deck_box.contains(&pf.state, &v.p_ned_m)
-            && self.deck_box.contains(&pf.state, &contact)
-            && rel_speed_mps <= self.p.end_rel_speed_mps
-            && v.tilt_rad <= self.p.end_max_tilt_rad)
-            .then_some((
-                FlightState::End,
-                TransitionReason::Touchdown {
-                    distance_m,
-                    height_m,
-                    rel_speed_mps,
-                },
-            ))
     }
 }
 
@@ -771,46 +742,6 @@ mod tests {
             tr.reason,
             TransitionReason::AutopilotLanded { .. }
         ));
-    }
-
-    #[test]
-    fn given_the_tags_lost_on_the_deck_then_end_not_search() {
-        // Given Landing, the vehicle down on the deck at the touchdown point, riding with it
-        let (mut f, t) = fsm_in(FlightState::Landing);
-        let pf = platform(t);
-        let target = f.touchdown_point_ned_m(&pf.state);
-        let mut i = hovering(t, 1.0);
-        let down = VehicleSnapshot {
-            t_s: t + 1.0,
-            p_ned_m: target,
-            v_ned_mps: Vector3::new(1.0, 0.0, 0.0),
-            tilt_rad: 0.0,
-        };
-        i.vehicle = Some(down);
-        i.platform = Some(platform(t + 1.0));
-        // When the last detection is 1 s old (past the 0.8 s timeout), then End, not Search
-        i.last_detection_s = Some(t);
-        let tr = f.update(t + 1.0, &i).transition.unwrap();
-        assert_eq!((tr.from, tr.to), (FlightState::Landing, FlightState::End));
-        // Given Search just after a detection with the vehicle down on the deck: End
-        let (mut f, t) = fsm_in(FlightState::Search);
-        i.vehicle = Some(VehicleSnapshot { t_s: t, ..down });
-        i.platform = Some(platform(t));
-        i.last_detection_s = Some(t - 1.5);
-        let tr = f.update(t, &i).transition.unwrap();
-        assert_eq!((tr.from, tr.to), (FlightState::Search, FlightState::End));
-        // But not with the last detection older than SEARCH_END_MAX_DETECTION_AGE_S, nor in
-        // the air above the box
-        let (mut f, t) = fsm_in(FlightState::Search);
-        i.vehicle = Some(VehicleSnapshot { t_s: t, ..down });
-        i.platform = Some(platform(t));
-        i.last_detection_s = Some(t - SEARCH_END_MAX_DETECTION_AGE_S - 0.1);
-        assert!(f.update(t, &i).transition.is_none());
-        let mut high = VehicleSnapshot { t_s: t, ..down };
-        high.p_ned_m.z -= 0.3;
-        i.vehicle = Some(high);
-        i.last_detection_s = Some(t - 1.5);
-        assert!(f.update(t, &i).transition.is_none());
     }
 
     #[test]
