@@ -325,10 +325,9 @@ fn run(cli: &Cli) -> Result<ExitCode, RunError> {
     eprintln!("{ready}");
 
     let dt = 1.0 / cli.tick_hz;
-    let wall0 = Instant::now();
+    let mut pacer = Pacer::start();
     let mut rx = Vec::new();
     let mut ending: Option<f64> = None;
-    let mut wall_shift = Duration::ZERO;
     let mut lag_events = 0u64;
     let mut step = StepOutput::default();
     let end = loop {
@@ -400,27 +399,15 @@ fn run(cli: &Cli) -> Result<ExitCode, RunError> {
 
         // The outcome is latched by the world; the links stay up for `--linger-s` more so
         // that the app sees the touchdown and can disarm.
-        if let Some(o) = sim.world().outcome() {
-            let t_end = *ending.get_or_insert(now + cli.linger_s);
-            if now + 1e-9 >= t_end {
-                break End::Outcome(o);
-            }
+        if let Some(o) = lingered(&sim, &mut ending, cli.linger_s) {
+            break End::Outcome(o);
         }
-
-        // Pace: simulated time runs at `speed` times the wall clock. When the loop falls behind
-        // by more than MAX_LAG (an overloaded machine), the wall reference is moved instead of
-        // running a burst: the app sees a pause, never compressed time.
-        let target = Duration::from_secs_f64(now / cli.speed) + wall_shift;
-        let elapsed = wall0.elapsed();
-        if target > elapsed {
-            std::thread::sleep(target - elapsed);
-        } else if elapsed - target > MAX_LAG {
-            wall_shift += elapsed - target;
+        if let Some(behind) = pacer.pace(now, cli.speed) {
             lag_events += 1;
             if lag_events <= 10 && !cli.quiet {
                 eprintln!(
                     "{}",
-                    json!({"event": "lag", "t_s": now, "behind_s": (elapsed - target).as_secs_f64()})
+                    json!({"event": "lag", "t_s": now, "behind_s": behind.as_secs_f64()})
                 );
             }
         }
@@ -438,6 +425,48 @@ fn run(cli: &Cli) -> Result<ExitCode, RunError> {
         End::Interrupted => ExitCode::SUCCESS,
         End::Outcome(_) | End::Px4Gone => ExitCode::from(1),
     })
+}
+
+/// The outcome once the world decided it and `linger_s` of simulated time have passed since
+/// (`ending` holds when that will be).
+fn lingered(sim: &WorldStepper, ending: &mut Option<f64>, linger_s: f64) -> Option<Outcome> {
+    let o = sim.world().outcome()?;
+    let now = sim.time_s();
+    let t_end = *ending.get_or_insert(now + linger_s);
+    (now + 1e-9 >= t_end).then_some(o)
+}
+
+/// Paces simulated time at `speed` times the wall clock. When the loop falls behind by more than
+/// MAX_LAG (an overloaded machine), the wall reference is moved instead of running a burst: the
+/// app sees a pause, never compressed time.
+struct Pacer {
+    wall0: Instant,
+    shift: Duration,
+}
+
+impl Pacer {
+    fn start() -> Self {
+        Self {
+            wall0: Instant::now(),
+            shift: Duration::ZERO,
+        }
+    }
+
+    /// Sleeps until simulated `now_s` is due; how far behind it was when it moved the
+    /// reference.
+    fn pace(&mut self, now_s: f64, speed: f64) -> Option<Duration> {
+        let target = Duration::from_secs_f64(now_s / speed) + self.shift;
+        let elapsed = self.wall0.elapsed();
+        if target > elapsed {
+            std::thread::sleep(target - elapsed);
+            None
+        } else if elapsed - target > MAX_LAG {
+            self.shift += elapsed - target;
+            Some(elapsed - target)
+        } else {
+            None
+        }
+    }
 }
 
 /// Logs every command answered (one JSON line on stderr).
@@ -551,7 +580,7 @@ mod px4_sim {
     use mavlink::dialects::common::MavMessage;
     use serde_json::json;
 
-    use super::{camera, loopback, outcome_json, outcome_text, Cli, End, RunError, MAX_LAG};
+    use super::{camera, loopback, outcome_json, outcome_text, Cli, End, RunError};
     use std::process::ExitCode;
 
     /// How long PX4 may stay silent in lockstep before the run ends, wall s.
@@ -648,8 +677,7 @@ mod px4_sim {
         let mut misses = 0u64;
         let mut last_answer = Instant::now();
         let mut was_armed = false;
-        let wall0 = Instant::now();
-        let mut wall_shift = Duration::ZERO;
+        let mut pacer = super::Pacer::start();
         let end = loop {
             if stop.load(Ordering::SeqCst) {
                 break End::Interrupted;
@@ -726,20 +754,11 @@ mod px4_sim {
                 }
             }
 
-            if let Some(o) = sim.world().outcome() {
-                let t_end = *ending.get_or_insert(now + cli.linger_s);
-                if now + 1e-9 >= t_end {
-                    break End::Outcome(o);
-                }
+            if let Some(o) = super::lingered(&sim, &mut ending, cli.linger_s) {
+                break End::Outcome(o);
             }
             // 4. Pace at `--speed` (lockstep only ever slows it).
-            let target = Duration::from_secs_f64(now / cli.speed) + wall_shift;
-            let elapsed = wall0.elapsed();
-            if target > elapsed {
-                std::thread::sleep(target - elapsed);
-            } else if elapsed - target > MAX_LAG {
-                wall_shift += elapsed - target;
-            }
+            pacer.pace(now, cli.speed);
         };
         finish(cli, &sim, &bridge, end, misses)
     }
