@@ -293,19 +293,8 @@ fn run(cli: &Cli) -> Result<ExitCode, RunError> {
             g.set_signing(dynland_sitl::link::signing::LinkSigning::new(key, 0));
         }
     }
-    let mut camera = match (&camera_cfg, sim.scene()) {
-        (Some(cfg), Some(scene)) => Some(camera::CameraShell::start(
-            loopback(cli.camera_port),
-            cfg,
-            scene,
-            cli.seed,
-        )?),
-        _ => None,
-    };
-
-    let stop = Arc::new(AtomicBool::new(false));
-    let s2 = Arc::clone(&stop);
-    ctrlc::set_handler(move || s2.store(true, Ordering::SeqCst))?;
+    let mut camera = start_camera(cli, camera_cfg.as_ref(), &sim)?;
+    let stop = stop_on_signal()?;
 
     let ready = json!({
         "event": "ready",
@@ -425,6 +414,31 @@ fn run(cli: &Cli) -> Result<ExitCode, RunError> {
         End::Interrupted => ExitCode::SUCCESS,
         End::Outcome(_) | End::Px4Gone => ExitCode::from(1),
     })
+}
+
+/// The camera's server and render thread, when the run has a camera and the world a scene.
+fn start_camera(
+    cli: &Cli,
+    cfg: Option<&dynland_sitl::camera::CameraConfig>,
+    sim: &WorldStepper,
+) -> Result<Option<camera::CameraShell>, RunError> {
+    Ok(match (cfg, sim.scene()) {
+        (Some(cfg), Some(scene)) => Some(camera::CameraShell::start(
+            loopback(cli.camera_port),
+            cfg,
+            scene,
+            cli.seed,
+        )?),
+        _ => None,
+    })
+}
+
+/// A flag SIGINT and SIGTERM set.
+fn stop_on_signal() -> Result<Arc<AtomicBool>, RunError> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let s2 = Arc::clone(&stop);
+    ctrlc::set_handler(move || s2.store(true, Ordering::SeqCst))?;
+    Ok(stop)
 }
 
 /// The outcome once the world decided it and `linger_s` of simulated time have passed since
@@ -569,8 +583,7 @@ mod px4_sim {
     //! `--px4-sim`: the shell of the bridge to real PX4 ([`dynland_sitl::px4sim`]): TCP to PX4,
     //! lockstep pacing at `--speed`, the ground vehicle over UDP, the camera as usual.
 
-    use std::sync::atomic::{AtomicBool, Ordering};
-    use std::sync::Arc;
+    use std::sync::atomic::Ordering;
     use std::time::{Duration, Instant};
 
     use dynland_sitl::link::tcp::SimListener;
@@ -580,7 +593,7 @@ mod px4_sim {
     use mavlink::dialects::common::MavMessage;
     use serde_json::json;
 
-    use super::{camera, loopback, outcome_json, outcome_text, Cli, End, RunError};
+    use super::{loopback, outcome_json, outcome_text, Cli, End, RunError};
     use std::process::ExitCode;
 
     /// How long PX4 may stay silent in lockstep before the run ends, wall s.
@@ -613,18 +626,8 @@ mod px4_sim {
             loopback(0),
             (cli.offboard_port != 0).then(|| loopback(cli.offboard_port)),
         )?;
-        let mut cam = match (camera_cfg, sim.scene()) {
-            (Some(cfg), Some(scene)) => Some(camera::CameraShell::start(
-                loopback(cli.camera_port),
-                cfg,
-                scene,
-                cli.seed,
-            )?),
-            _ => None,
-        };
-        let stop = Arc::new(AtomicBool::new(false));
-        let s2 = Arc::clone(&stop);
-        ctrlc::set_handler(move || s2.store(true, Ordering::SeqCst))?;
+        let mut cam = super::start_camera(cli, camera_cfg, &sim)?;
+        let stop = super::stop_on_signal()?;
         let scenario_name = sim.world().scenario().name.clone();
         eprintln!(
             "{}",
