@@ -4,7 +4,8 @@
 //!  StandBy --(hover reached and held, platform estimate available)--> Search
 //!  StandBy --(above landing_min_height_m, tag bundle detected)--> Landing
 //!  Search  --(tag bundle detected)--> Landing
-//!  Landing --(no detection for lost_detection_timeout_s, paper 0.8 s)--> Search
+//!  Landing --(no detection for lost_detection_timeout_s, paper 0.8 s; in the camera's blind
+//!           zone low over the deck lost_detection_blind_timeout_s)--> Search
 //!  Landing --(distance to touchdown point and relative speed under thresholds)--> End
 //!  any active state --(vehicle state stale, geofence)--> Failsafe
 //!  Search/Landing   --(estimator diverged, platform measurements stale,
@@ -78,6 +79,14 @@ pub enum TransitionReason {
         /// Relative speed to the platform, m/s.
         rel_speed_mps: f64,
     },
+    /// Low over the deck and at rest relative to it for `fsm.contact_hold_s`: the feet are on
+    /// the deck (a gust set it down before the End test passed), so stop flying against it.
+    DeckContact {
+        /// Estimated height of the centre of mass above the deck, m.
+        height_m: f64,
+        /// Horizontal distance to the touchdown point, m.
+        distance_m: f64,
+    },
     /// The autopilot's land detector reports the vehicle on the deck.
     AutopilotLanded {
         /// Horizontal distance to the touchdown point, m.
@@ -130,6 +139,14 @@ impl fmt::Display for TransitionReason {
                 f,
                 "over the deck: {height_m:.3} m above it, {distance_m:.3} m from the touchdown \
                  point, relative speed {rel_speed_mps:.2} m/s"
+            ),
+            Self::DeckContact {
+                height_m,
+                distance_m,
+            } => write!(
+                f,
+                "at rest on the deck: {height_m:.3} m above it, {distance_m:.3} m from the \
+                 touchdown point"
             ),
             Self::AutopilotLanded { distance_m } => write!(
                 f,
@@ -253,6 +270,8 @@ pub struct Fsm {
     hover_since_s: Option<f64>,
     transitions: u32,
     first_landing_s: Option<f64>,
+    /// Since when the vehicle has been low over the deck and at rest relative to it.
+    contact_since_s: Option<f64>,
 }
 
 impl Fsm {
@@ -275,6 +294,7 @@ impl Fsm {
             hover_since_s: None,
             transitions: 0,
             first_landing_s: None,
+            contact_since_s: None,
         })
     }
 
@@ -285,6 +305,7 @@ impl Fsm {
         self.hover_since_s = None;
         self.transitions = 0;
         self.first_landing_s = None;
+        self.contact_since_s = None;
     }
 
     /// Current state.
@@ -442,7 +463,22 @@ impl Fsm {
             }
             FlightState::Landing => {
                 let age_s = input.last_detection_s.map_or(f64::INFINITY, |t| now_s - t);
-                if age_s > self.p.lost_detection_timeout_s {
+                let over_deck = input.platform.map(|pf| {
+                    let target = self.touchdown_point_ned_m(&pf.state);
+                    (v.p_ned_m - target).xy().norm()
+                });
+                // Low over the deck a forward camera cannot see the tags: the blind zone waits
+                // longer before giving the landing up.
+                let blind = over_deck.is_some_and(|d| {
+                    d <= self.p.blind_zone_radius_m
+                        && -v.p_ned_m.z - self.deck_height_m <= self.p.blind_zone_height_m
+                });
+                let timeout_s = if blind {
+                    self.p.lost_detection_blind_timeout_s
+                } else {
+                    self.p.lost_detection_timeout_s
+                };
+                if age_s > timeout_s {
                     return Some((
                         FlightState::Search,
                         TransitionReason::DetectionLost { age_s },
@@ -450,7 +486,7 @@ impl Fsm {
                 }
                 let pf = input.platform?;
                 let target = self.touchdown_point_ned_m(&pf.state);
-                let horizontal_m = (v.p_ned_m - target).xy().norm();
+                let horizontal_m = over_deck.unwrap_or(f64::INFINITY);
                 // On the deck already (the land detector fired): stop, wherever on the deck.
                 if input.autopilot_landed && horizontal_m <= self.half_deck_m {
                     return Some((
@@ -465,6 +501,27 @@ impl Fsm {
                 let v_rel = v.v_ned_mps - Vector3::new(v_pf.x, v_pf.y, 0.0);
                 let rel_speed_mps = v_rel.norm();
                 let height_m = -v.p_ned_m.z - self.deck_height_m;
+                // Set down on the deck by the wind before the End test passed (outside the safe
+                // box, say): at rest relative to it, low, within the deck. A controller that
+                // keeps flying against the deck bounces off or tips the frame over.
+                let resting = self.p.contact_hold_s > 0.0
+                    && height_m <= self.p.contact_max_height_m
+                    && rel_speed_mps <= self.p.contact_max_speed_mps
+                    && horizontal_m <= self.half_deck_m;
+                if resting {
+                    let since = *self.contact_since_s.get_or_insert(now_s);
+                    if now_s - since >= self.p.contact_hold_s {
+                        return Some((
+                            FlightState::End,
+                            TransitionReason::DeckContact {
+                                height_m,
+                                distance_m: horizontal_m,
+                            },
+                        ));
+                    }
+                } else {
+                    self.contact_since_s = None;
+                }
                 // Where the feet will meet the deck: the drop carries the relative velocity.
                 let contact = v.p_ned_m + v_rel * self.p.end_lookahead_s;
                 // Low over the safe box (every foot on the deck, the rotors clear of the plate),
@@ -636,6 +693,136 @@ mod tests {
             (FlightState::Landing, FlightState::Search)
         );
         assert!(matches!(tr.reason, TransitionReason::DetectionLost { age_s } if age_s > 0.8));
+    }
+
+    #[test]
+    fn given_the_blind_zone_over_the_deck_when_detection_is_lost_then_landing_waits_longer() {
+        // Given a blind timeout longer than the paper's 0.8 s
+        let mut p = params();
+        p.fsm.lost_detection_blind_timeout_s = 1.6;
+        let mut f = Fsm::new(&p).unwrap();
+        let h = p.fsm.takeoff_height_m;
+        let mut t = 0.0;
+        while f.state() == FlightState::StandBy {
+            f.update(t, &hovering(t, h));
+            t += 0.1;
+        }
+        let mut i = hovering(t, h);
+        i.last_detection_s = Some(t);
+        f.update(t, &i);
+        assert_eq!(f.state(), FlightState::Landing);
+        let t0 = t;
+        // The vehicle low over the touchdown point, but too high for End (blind zone: 0.25 m)
+        let pf = platform(t0);
+        let target = f.touchdown_point_ned_m(&pf.state);
+        let at = |t: f64, height_m: f64, behind_m: f64| {
+            let mut i = hovering(t, 0.0);
+            i.last_detection_s = Some(t0);
+            i.vehicle = Some(VehicleSnapshot {
+                t_s: t,
+                p_ned_m: Vector3::new(
+                    target.x - behind_m,
+                    target.y,
+                    -(p.platform.deck_height_m + height_m),
+                ),
+                v_ned_mps: Vector3::new(1.0, 0.0, 0.0),
+                tilt_rad: 0.0,
+            });
+            i
+        };
+        // When no detection for 1.2 s in the blind zone: Landing goes on
+        assert!(f
+            .update(t0 + 1.2, &at(t0 + 1.2, 0.2, 0.0))
+            .transition
+            .is_none());
+        assert_eq!(f.state(), FlightState::Landing);
+        // Then past 1.6 s it gives up
+        let tr = f
+            .update(t0 + 1.61, &at(t0 + 1.61, 0.2, 0.0))
+            .transition
+            .unwrap();
+        assert_eq!(
+            (tr.from, tr.to),
+            (FlightState::Landing, FlightState::Search)
+        );
+        // And outside the zone (0.5 m behind the touchdown point, or 0.4 m up) the paper's 0.8 s holds
+        for (height_m, behind_m) in [(0.2, 0.5), (0.4, 0.0)] {
+            let mut f = Fsm::new(&p).unwrap();
+            let mut t = 0.0;
+            while f.state() == FlightState::StandBy {
+                f.update(t, &hovering(t, h));
+                t += 0.1;
+            }
+            let mut i = hovering(t, h);
+            i.last_detection_s = Some(t);
+            f.update(t, &i);
+            let mut late = at(t + 0.81, height_m, behind_m);
+            late.last_detection_s = Some(t);
+            let tr = f.update(t + 0.81, &late).transition.unwrap();
+            assert_eq!(
+                tr.to,
+                FlightState::Search,
+                "{height_m} m up, {behind_m} m behind"
+            );
+        }
+    }
+
+    #[test]
+    fn given_rest_on_the_deck_outside_the_safe_box_when_held_then_landing_to_end() {
+        // Given deck-contact detection on (0.15 s) and a vehicle in Landing
+        let mut p = params();
+        p.fsm.contact_hold_s = 0.15;
+        let mut f = Fsm::new(&p).unwrap();
+        let h = p.fsm.takeoff_height_m;
+        let mut t = 0.0;
+        while f.state() == FlightState::StandBy {
+            f.update(t, &hovering(t, h));
+            t += 0.1;
+        }
+        let mut i = hovering(t, h);
+        i.last_detection_s = Some(t);
+        f.update(t, &i);
+        assert_eq!(f.state(), FlightState::Landing);
+        let pf = platform(t);
+        let target = f.touchdown_point_ned_m(&pf.state);
+        // 0.12 m behind the touchdown point: outside the safe box (its rear 0.15 m inside the
+        // deck's edge), on the deck; feet down: the centre of mass 0.05 m above it
+        let behind_m = 0.12;
+        assert!(p.platform.deck_length_m - p.planner.landing_offset_behind_m - behind_m > 0.08);
+        let resting = |t: f64, v_rel_mps: f64| {
+            let mut i = hovering(t, 0.0);
+            i.last_detection_s = Some(t);
+            i.vehicle = Some(VehicleSnapshot {
+                t_s: t,
+                p_ned_m: Vector3::new(
+                    target.x - behind_m,
+                    target.y,
+                    -(p.platform.deck_height_m + 0.05),
+                ),
+                // the platform's 1 m/s north, plus the relative speed
+                v_ned_mps: Vector3::new(1.0 + v_rel_mps, 0.0, 0.0),
+                tilt_rad: 0.0,
+            });
+            i
+        };
+        // When it slides at 0.3 m/s relative to the deck: no End (not at rest)
+        for k in 0..30 {
+            let tk = t + 0.01 * f64::from(k);
+            assert!(f.update(tk, &resting(tk, 0.3)).transition.is_none());
+        }
+        // Then at rest, End only once it has held 0.15 s
+        let t1 = t + 0.3;
+        assert!(f.update(t1, &resting(t1, 0.0)).transition.is_none());
+        assert!(f
+            .update(t1 + 0.14, &resting(t1 + 0.14, 0.0))
+            .transition
+            .is_none());
+        let tr = f
+            .update(t1 + 0.16, &resting(t1 + 0.16, 0.0))
+            .transition
+            .unwrap();
+        assert_eq!((tr.from, tr.to), (FlightState::Landing, FlightState::End));
+        assert!(matches!(tr.reason, TransitionReason::DeckContact { .. }));
     }
 
     #[test]

@@ -1206,6 +1206,7 @@ mod tests {
                 yaw_rate_radps: 0.0,
             },
             cov: nalgebra::Matrix5::identity() * 0.01,
+            gps_offset_ne_m: Vector2::zeros(),
         };
         let x0 = -params.planner.landing_offset_behind_m;
         let w = |state: FlightState, behind_m: f64| {

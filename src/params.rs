@@ -340,6 +340,14 @@ pub struct EkfParams {
     pub history_s: f64,
     /// Position 1-sigma above which the estimate counts as diverged, m.
     pub diverged_sigma_pos_m: f64,
+    /// Stationary 1-sigma per axis of the GPS frame's offset from the autopilot's local frame
+    /// (the offset state of the platform EKF; 0: no offset state, the paper's filter), m.
+    pub gps_offset_sigma_m: f64,
+    /// Correlation time of that offset (first-order Gauss-Markov), s.
+    pub gps_offset_tau_s: f64,
+    /// GPS fixes dated 0.2 s to this long after the newest vision measurement are not fused
+    /// (the tags just lost: the vision-anchored prediction is better), s (0: always fused).
+    pub gps_hold_after_vision_s: f64,
 }
 
 /// Finite state machine (paper II-A) and failsafes.
@@ -359,6 +367,15 @@ pub struct FsmParams {
     pub standby_hold_s: f64,
     /// Landing: back to Search when the last detection is older than this, s (paper: 0.8).
     pub lost_detection_timeout_s: f64,
+    /// Landing -> Search in the camera's blind zone over the deck (below
+    /// `blind_zone_height_m` and within `blind_zone_radius_m` of the touchdown point, where the
+    /// tags leave a forward camera's view): the last detection may be this old, s (the landing
+    /// goes on with the estimate's prediction; at least `lost_detection_timeout_s`).
+    pub lost_detection_blind_timeout_s: f64,
+    /// The blind zone's height of the centre of mass above the deck, m.
+    pub blind_zone_height_m: f64,
+    /// The blind zone's horizontal radius around the touchdown point, m.
+    pub blind_zone_radius_m: f64,
     /// End: highest centre of mass above the deck at which the motors are cut, m (the vehicle
     /// must also be over the deck's safe box, [`crate::planning::DeckBox`]).
     pub end_max_height_m: f64,
@@ -376,6 +393,12 @@ pub struct FsmParams {
     pub end_track_s: f64,
     /// End: the sink speed of that reference, m/s.
     pub end_track_sink_mps: f64,
+    /// Landing -> End on deck contact: held this long, s (0: off).
+    pub contact_hold_s: f64,
+    /// ... with the centre of mass at most this high above the deck, m.
+    pub contact_max_height_m: f64,
+    /// ... and the relative speed to the platform at most this, m/s.
+    pub contact_max_speed_mps: f64,
     /// Failsafe: vehicle state older than this, s.
     pub state_stale_timeout_s: f64,
     /// Failsafe: no platform measurement (GPS or vision) for this long, s.
@@ -478,6 +501,9 @@ pub struct AppParams {
     pub rate_warn_ratio: f64,
     /// PX4's land detector state older than this is unknown (never landed), s.
     pub land_state_max_age_s: f64,
+    /// Time constant of the vehicle-position smoothing (a complementary filter on the reported
+    /// velocity), s (0: the positions as reported).
+    pub position_smoothing_s: f64,
     /// End's vision evidence of being down: the tag-measured height of the vehicle above the
     /// deck at most this, m.
     pub end_rest_max_height_m: f64,
@@ -1161,6 +1187,21 @@ impl Params {
         }
         check_range("ekf.history_s", e.history_s, 0.0, 10.0, false)?;
         pos("ekf.diverged_sigma_pos_m", e.diverged_sigma_pos_m, 1000.0)?;
+        nonneg("ekf.gps_offset_sigma_m", e.gps_offset_sigma_m, 100.0)?;
+        check_range(
+            "ekf.gps_offset_tau_s",
+            e.gps_offset_tau_s,
+            1.0,
+            1.0e6,
+            false,
+        )?;
+        check_range(
+            "ekf.gps_hold_after_vision_s",
+            e.gps_hold_after_vision_s,
+            0.0,
+            e.history_s.max(10.0),
+            false,
+        )?;
         if e.diverged_sigma_pos_m <= e.gps_sigma_pos_m {
             return Err(invalid(
                 "ekf.diverged_sigma_pos_m",
@@ -1190,6 +1231,15 @@ impl Params {
             f.lost_detection_timeout_s,
             10.0,
         )?;
+        check_range(
+            "fsm.lost_detection_blind_timeout_s",
+            f.lost_detection_blind_timeout_s,
+            f.lost_detection_timeout_s,
+            10.0,
+            false,
+        )?;
+        nonneg("fsm.blind_zone_height_m", f.blind_zone_height_m, 2.0)?;
+        nonneg("fsm.blind_zone_radius_m", f.blind_zone_radius_m, 2.0)?;
         pos("fsm.end_max_height_m", f.end_max_height_m, 1.0)?;
         nonneg("fsm.end_lookahead_s", f.end_lookahead_s, 1.0)?;
         pos("fsm.end_rel_speed_mps", f.end_rel_speed_mps, 5.0)?;
@@ -1202,6 +1252,9 @@ impl Params {
         )?;
         nonneg("fsm.end_track_s", f.end_track_s, 2.0)?;
         pos("fsm.end_track_sink_mps", f.end_track_sink_mps, 1.0)?;
+        nonneg("fsm.contact_hold_s", f.contact_hold_s, 2.0)?;
+        pos("fsm.contact_max_height_m", f.contact_max_height_m, 1.0)?;
+        pos("fsm.contact_max_speed_mps", f.contact_max_speed_mps, 2.0)?;
         pos("fsm.state_stale_timeout_s", f.state_stale_timeout_s, 10.0)?;
         pos(
             "fsm.platform_stale_timeout_s",
@@ -1325,6 +1378,7 @@ impl Params {
         }
         check_range("app.rate_warn_ratio", a.rate_warn_ratio, 0.0, 1.0, false)?;
         pos("app.land_state_max_age_s", a.land_state_max_age_s, 10.0)?;
+        nonneg("app.position_smoothing_s", a.position_smoothing_s, 1.0)?;
         pos("app.end_rest_max_height_m", a.end_rest_max_height_m, 1.0)?;
         pos("app.end_rest_max_speed_mps", a.end_rest_max_speed_mps, 2.0)?;
         nonneg("app.end_rest_s", a.end_rest_s, 5.0)?;

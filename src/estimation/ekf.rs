@@ -2,6 +2,20 @@
 //! [`super::unicycle`], measurements z = [px, py, θ] (θ optional) from the ground vehicle's GPS and
 //! from the tag bundle, each with its own covariance.
 //!
+//! - The estimate lives in the autopilot's local frame, the frame the vision measurements and the
+//!   vehicle's own position share. The ground vehicle's GPS fixes its position in the true
+//!   geodetic frame, and the two frames disagree by the autopilot's own position error (EKF2's
+//!   slowly varying offset, tens of centimetres on a real aircraft): a GPS fix measures
+//!   p + b, with b = [bx, by] an offset state (first-order Gauss-Markov, `gps_offset_sigma_m`,
+//!   `gps_offset_tau_s`). While the tags are in view, vision pins p and the fixes learn b; when
+//!   the camera loses the tags by the deck, the fixes then keep the estimate where vision left
+//!   it instead of pulling it by the offset (which put the feet off the deck's rear edge).
+//!   Full state x = [px, py, v, θ, θ̇, bx, by]; `gps_offset_sigma_m = 0` is the paper's 5-state
+//!   filter.
+//! - Hold: a GPS fix dated 0.2 s to `gps_hold_after_vision_s` after the newest vision
+//!   measurement is not fused (the prediction from the vision-anchored state is better for a
+//!   short gap than a fix 0.3 m off, which the process noise turns into a velocity error); it
+//!   still counts as received for the staleness failsafe.
 //! - Prediction uses the exact constant-turn-rate arc (closed form) and its analytic Jacobian.
 //!   Process noise: white longitudinal acceleration (σa) and white yaw acceleration (σα), the
 //!   discrete blocks of a constant-velocity model along the heading and a constant-rate model in
@@ -18,9 +32,18 @@
 
 use super::unicycle::{sinc, sinc_deriv, wrap_pi, PlatformState};
 use crate::params::EkfParams;
-use nalgebra::{Matrix2, Matrix3, Matrix5, SMatrix, Vector2, Vector3, Vector5};
+use nalgebra::{Matrix2, Matrix3, Matrix5, SMatrix, SVector, Vector2, Vector3};
+
+/// Filter state [px, py, v, θ, θ̇, bx, by] (b: the GPS frame's offset, see the module docs).
+type StateVec = SVector<f64, 7>;
+/// Its covariance.
+type StateCov = SMatrix<f64, 7, 7>;
 use serde::Serialize;
 use std::collections::VecDeque;
+
+/// Vision older than this at a GPS fix has lapsed (several frames missed), s: the hold after
+/// it (`gps_hold_after_vision_s`) starts; fresher, the fix is fused (it teaches the offset).
+const VISION_LAPSE_S: f64 = 0.2;
 
 /// Most measurements kept for re-application (GPS 2 Hz + vision 30 Hz over a few seconds).
 const HISTORY_CAPACITY: usize = 512;
@@ -84,6 +107,9 @@ pub enum UpdateOutcome {
     TooOld,
     /// Not fused: not finite, or a position-only fix before initialisation.
     Ignored,
+    /// A GPS fix in the hold after the tags were lost (`gps_hold_after_vision_s`): not fused,
+    /// the prediction from the vision-anchored state is the better estimate.
+    Held,
 }
 
 /// Platform estimate at one time, with its covariance (for the planner and the logs).
@@ -95,6 +121,9 @@ pub struct PlatformEstimate {
     pub state: PlatformState,
     /// Covariance of [px, py, v, θ, θ̇].
     pub cov: Matrix5<f64>,
+    /// The GPS frame's offset from the autopilot's local frame (a fix measures the reference
+    /// point plus this), north and east, m.
+    pub gps_offset_ne_m: Vector2<f64>,
 }
 
 impl PlatformEstimate {
@@ -134,6 +163,8 @@ pub struct EkfStatus {
     pub rejected_vision: u64,
     /// Measurements older than the history window.
     pub too_old: u64,
+    /// GPS fixes not fused in the hold after the tags were lost.
+    pub held_gps: u64,
     /// Late measurements inserted into the history and replayed.
     pub replayed: u64,
     /// Re-initialisations after repeated rejections.
@@ -147,8 +178,8 @@ pub struct EkfStatus {
 #[derive(Debug, Clone, Copy)]
 struct Entry {
     meas: PlatformMeasurement,
-    x: Vector5<f64>,
-    p: Matrix5<f64>,
+    x: StateVec,
+    p: StateCov,
 }
 
 /// The platform EKF. See the module documentation.
@@ -158,12 +189,12 @@ pub struct PlatformEkf {
     gate_2dof: f64,
     gate_3dof: f64,
     /// Posterior at `t_s`, after the newest measurement.
-    x: Vector5<f64>,
-    p: Matrix5<f64>,
+    x: StateVec,
+    p: StateCov,
     t_s: f64,
     initialized: bool,
     /// State before the oldest entry of `history`.
-    base: Option<(f64, Vector5<f64>, Matrix5<f64>)>,
+    base: Option<(f64, StateVec, StateCov)>,
     history: VecDeque<Entry>,
     consecutive_rejects: [u32; 2],
     status: EkfStatus,
@@ -230,7 +261,7 @@ fn chi2_quantile(p: f64, dof: u32) -> f64 {
     0.5 * (lo + hi)
 }
 
-fn to_state(x: &Vector5<f64>) -> PlatformState {
+fn to_state(x: &StateVec) -> PlatformState {
     PlatformState {
         p_ne_m: Vector2::new(x[0], x[1]),
         speed_mps: x[2],
@@ -239,35 +270,48 @@ fn to_state(x: &Vector5<f64>) -> PlatformState {
     }
 }
 
-fn from_state(s: &PlatformState) -> Vector5<f64> {
-    Vector5::new(
-        s.p_ne_m.x,
-        s.p_ne_m.y,
-        s.speed_mps,
-        s.heading_rad,
-        s.yaw_rate_radps,
-    )
+/// The platform part of `x` replaced by `s` (the offset kept).
+fn with_state(x: &StateVec, s: &PlatformState) -> StateVec {
+    let mut x1 = *x;
+    x1[0] = s.p_ne_m.x;
+    x1[1] = s.p_ne_m.y;
+    x1[2] = s.speed_mps;
+    x1[3] = s.heading_rad;
+    x1[4] = s.yaw_rate_radps;
+    x1
+}
+
+/// The estimate of `(x, p)` at `t_s`, as the rest of the app sees it.
+fn estimate(t_s: f64, x: &StateVec, p: &StateCov) -> PlatformEstimate {
+    PlatformEstimate {
+        t_s,
+        state: to_state(x),
+        cov: p.fixed_view::<5, 5>(0, 0).into_owned(),
+        gps_offset_ne_m: Vector2::new(x[5], x[6]),
+    }
 }
 
 /// Mean and covariance propagated `dt_s` ahead (dt may be 0).
-fn propagate(
-    params: &EkfParams,
-    x: &Vector5<f64>,
-    p: &Matrix5<f64>,
-    dt_s: f64,
-) -> (Vector5<f64>, Matrix5<f64>) {
+fn propagate(params: &EkfParams, x: &StateVec, p: &StateCov, dt_s: f64) -> (StateVec, StateCov) {
     if dt_s <= 0.0 {
         return (*x, *p);
     }
     let s = to_state(x);
-    let x1 = from_state(&s.predict(dt_s));
+    let mut x1 = with_state(x, &s.predict(dt_s));
+    // The GPS offset: first-order Gauss-Markov, b' = e^(-dt/τ) b, stationary sigma σb.
+    let (sb, tau) = (params.gps_offset_sigma_m, params.gps_offset_tau_s);
+    let phi_b = (-dt_s / tau).exp();
+    x1[5] *= phi_b;
+    x1[6] *= phi_b;
     let (v, th, w, dt) = (x[2], x[3], x[4], dt_s);
     // Jacobian of the chord form of `PlatformState::predict`: with h = ω dt/2, m = θ + h,
     // S = sinc(h): px' = px + v dt S cos m, py' = py + v dt S sin m.
     let h = 0.5 * w * dt;
     let (sm, cm) = (th + h).sin_cos();
     let (sc, dsc) = (sinc(h), sinc_deriv(h));
-    let mut f = Matrix5::identity();
+    let mut f = StateCov::identity();
+    f[(5, 5)] = phi_b;
+    f[(6, 6)] = phi_b;
     f[(0, 2)] = dt * sc * cm;
     f[(1, 2)] = dt * sc * sm;
     f[(0, 3)] = -v * dt * sc * sm;
@@ -281,7 +325,9 @@ fn propagate(
     let qa = params.sigma_accel_mps2.powi(2);
     let qy = params.sigma_yaw_accel_radps2.powi(2);
     let (dt2, dt3) = (dt * dt, dt * dt * dt);
-    let mut q = Matrix5::zeros();
+    let mut q = StateCov::zeros();
+    q[(5, 5)] = sb * sb * (1.0 - phi_b * phi_b);
+    q[(6, 6)] = q[(5, 5)];
     let upp = u * u.transpose() * (qa * dt3 / 3.0);
     q.fixed_view_mut::<2, 2>(0, 0).copy_from(&upp);
     q[(0, 2)] = qa * dt2 / 2.0 * u.x;
@@ -306,8 +352,8 @@ impl PlatformEkf {
             params: params.clone(),
             gate_2dof: chi2_quantile(params.gate_probability, 2),
             gate_3dof: chi2_quantile(params.gate_probability, 3),
-            x: Vector5::zeros(),
-            p: Matrix5::identity(),
+            x: StateVec::zeros(),
+            p: StateCov::identity(),
             t_s: f64::NAN,
             initialized: false,
             base: None,
@@ -329,8 +375,8 @@ impl PlatformEkf {
 
     /// Forgets everything: back to the uninitialised filter.
     pub fn reset(&mut self) {
-        self.x = Vector5::zeros();
-        self.p = Matrix5::identity();
+        self.x = StateVec::zeros();
+        self.p = StateCov::identity();
         self.t_s = f64::NAN;
         self.initialized = false;
         self.base = None;
@@ -356,11 +402,8 @@ impl PlatformEkf {
 
     /// Posterior after the newest measurement, or `None` before initialisation.
     pub fn posterior(&self) -> Option<PlatformEstimate> {
-        self.initialized.then(|| PlatformEstimate {
-            t_s: self.t_s,
-            state: to_state(&self.x),
-            cov: self.p,
-        })
+        self.initialized
+            .then(|| estimate(self.t_s, &self.x, &self.p))
     }
 
     /// Estimate predicted to `t_s` (forward from the newest measurement; not stored), for the
@@ -370,17 +413,29 @@ impl PlatformEkf {
             return None;
         }
         let (x, p) = propagate(&self.params, &self.x, &self.p, t_s - self.t_s);
-        Some(PlatformEstimate {
-            t_s: t_s.max(self.t_s),
-            state: to_state(&x),
-            cov: p,
-        })
+        Some(estimate(t_s.max(self.t_s), &x, &p))
     }
 
+    /// (Re-)initialises on one measurement. The offset starts at 0 with its prior σb²: a GPS
+    /// fix z = p + b then gives p = z - b, so p's covariance is R + σb² I, correlated with b
+    /// (cov(p, b) = -σb² I); a vision one gives p = z, independent of b.
     fn init_from(&mut self, m: &PlatformMeasurement, heading: f64) {
-        self.x = Vector5::new(m.p_ne_m.x, m.p_ne_m.y, 0.0, wrap_pi(heading), 0.0);
-        let mut p = Matrix5::zeros();
+        let mut x = StateVec::zeros();
+        x[0] = m.p_ne_m.x;
+        x[1] = m.p_ne_m.y;
+        x[3] = wrap_pi(heading);
+        self.x = x;
+        let mut p = StateCov::zeros();
         p.fixed_view_mut::<2, 2>(0, 0).copy_from(&m.cov_p_m2);
+        let vb = self.params.gps_offset_sigma_m.powi(2);
+        for i in 0..2 {
+            p[(5 + i, 5 + i)] = vb;
+            if m.source == MeasurementSource::Gps {
+                p[(i, i)] += vb;
+                p[(i, 5 + i)] = -vb;
+                p[(5 + i, i)] = -vb;
+            }
+        }
         p[(2, 2)] = self.params.init_sigma_speed_mps.powi(2);
         p[(3, 3)] = m.var_heading_rad2;
         p[(4, 4)] = self.params.init_sigma_yaw_rate_radps.powi(2);
@@ -396,22 +451,33 @@ impl PlatformEkf {
     fn fuse(
         &self,
         t_prev: f64,
-        x: &Vector5<f64>,
-        p: &Matrix5<f64>,
+        x: &StateVec,
+        p: &StateCov,
         m: &PlatformMeasurement,
-    ) -> (Vector5<f64>, Matrix5<f64>, UpdateOutcome) {
+    ) -> (StateVec, StateCov, UpdateOutcome) {
         let (xp, pp) = propagate(&self.params, x, p, m.t_s - t_prev);
+        // A GPS fix measures the reference point plus the GPS frame's offset; vision the point.
+        let b = if m.source == MeasurementSource::Gps {
+            1.0
+        } else {
+            0.0
+        };
+        let z_pred = Vector2::new(xp[0] + b * xp[5], xp[1] + b * xp[6]);
         match m.heading_rad {
             Some(h) => {
-                let hm = SMatrix::<f64, 3, 5>::from_row_slice(&[
-                    1.0, 0.0, 0.0, 0.0, 0.0, //
-                    0.0, 1.0, 0.0, 0.0, 0.0, //
-                    0.0, 0.0, 0.0, 1.0, 0.0,
+                let hm = SMatrix::<f64, 3, 7>::from_row_slice(&[
+                    1.0, 0.0, 0.0, 0.0, 0.0, b, 0.0, //
+                    0.0, 1.0, 0.0, 0.0, 0.0, 0.0, b, //
+                    0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0,
                 ]);
                 let mut r = Matrix3::zeros();
                 r.fixed_view_mut::<2, 2>(0, 0).copy_from(&m.cov_p_m2);
                 r[(2, 2)] = m.var_heading_rad2;
-                let y = Vector3::new(m.p_ne_m.x - xp[0], m.p_ne_m.y - xp[1], wrap_pi(h - xp[3]));
+                let y = Vector3::new(
+                    m.p_ne_m.x - z_pred.x,
+                    m.p_ne_m.y - z_pred.y,
+                    wrap_pi(h - xp[3]),
+                );
                 let s = hm * pp * hm.transpose() + r;
                 let Some(s_inv) = s.try_inverse() else {
                     return (xp, pp, UpdateOutcome::Ignored);
@@ -430,7 +496,7 @@ impl PlatformEkf {
                 let k = pp * hm.transpose() * s_inv;
                 let mut x1 = xp + k * y;
                 x1[3] = wrap_pi(x1[3]);
-                let ikh = Matrix5::identity() - k * hm;
+                let ikh = StateCov::identity() - k * hm;
                 let p1 = ikh * pp * ikh.transpose() + k * r * k.transpose();
                 (
                     x1,
@@ -439,11 +505,11 @@ impl PlatformEkf {
                 )
             }
             None => {
-                let hm = SMatrix::<f64, 2, 5>::from_row_slice(&[
-                    1.0, 0.0, 0.0, 0.0, 0.0, //
-                    0.0, 1.0, 0.0, 0.0, 0.0,
+                let hm = SMatrix::<f64, 2, 7>::from_row_slice(&[
+                    1.0, 0.0, 0.0, 0.0, 0.0, b, 0.0, //
+                    0.0, 1.0, 0.0, 0.0, 0.0, 0.0, b,
                 ]);
-                let y = Vector2::new(m.p_ne_m.x - xp[0], m.p_ne_m.y - xp[1]);
+                let y = m.p_ne_m - z_pred;
                 let s = hm * pp * hm.transpose() + m.cov_p_m2;
                 let Some(s_inv) = s.try_inverse() else {
                     return (xp, pp, UpdateOutcome::Ignored);
@@ -462,7 +528,7 @@ impl PlatformEkf {
                 let k = pp * hm.transpose() * s_inv;
                 let mut x1 = xp + k * y;
                 x1[3] = wrap_pi(x1[3]);
-                let ikh = Matrix5::identity() - k * hm;
+                let ikh = StateCov::identity() - k * hm;
                 let p1 = ikh * pp * ikh.transpose() + k * m.cov_p_m2 * k.transpose();
                 (
                     x1,
@@ -507,6 +573,16 @@ impl PlatformEkf {
                 }
                 None => UpdateOutcome::Ignored,
             };
+        }
+        // The tags just lost (the camera blind by the deck): for a few seconds the motion model
+        // carried from the vision-anchored state beats a 2 Hz fix, whose error the process noise
+        // would turn into a velocity error (10-20 cm after 1 s with 0.3 m fixes).
+        let since_vision_s = m.t_s - self.status.t_last_vision_s;
+        if m.source == MeasurementSource::Gps
+            && (VISION_LAPSE_S..=self.params.gps_hold_after_vision_s).contains(&since_vision_s)
+        {
+            self.status.held_gps += 1;
+            return UpdateOutcome::Held;
         }
         let outcome = if m.t_s >= self.t_s {
             let (x, p, o) = self.fuse(self.t_s, &self.x, &self.p, m);
@@ -662,12 +738,7 @@ impl PlatformEkf {
 
     fn check_divergence(&mut self) {
         let finite = self.x.iter().chain(self.p.iter()).all(|v| v.is_finite());
-        let sigma = PlatformEstimate {
-            t_s: self.t_s,
-            state: to_state(&self.x),
-            cov: self.p,
-        }
-        .sigma_pos_max_m();
+        let sigma = estimate(self.t_s, &self.x, &self.p).sigma_pos_max_m();
         self.status.diverged =
             self.initialized && (!finite || sigma > self.params.diverged_sigma_pos_m);
     }
@@ -689,12 +760,41 @@ impl PlatformEkf {
 mod tests {
     use super::*;
     use crate::params::Params;
+    use nalgebra::Vector5;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
     use rand_distr::{Distribution, Normal};
 
     fn params() -> EkfParams {
         Params::defaults().unwrap().ekf
+    }
+
+    /// The default params without the GPS offset state and the hold (the paper's filter).
+    fn paper_params() -> EkfParams {
+        let mut p = params();
+        p.gps_offset_sigma_m = 0.0;
+        p.gps_hold_after_vision_s = 0.0;
+        p
+    }
+
+    /// The platform part of a state as a 5-vector [px, py, v, θ, θ̇].
+    fn from_state(s: &PlatformState) -> Vector5<f64> {
+        Vector5::new(
+            s.p_ne_m.x,
+            s.p_ne_m.y,
+            s.speed_mps,
+            s.heading_rad,
+            s.yaw_rate_radps,
+        )
+    }
+
+    /// The filter's mean motion over `dt` (the unicycle, the offset decaying).
+    fn step(p: &EkfParams, x: &StateVec, dt: f64) -> StateVec {
+        let mut y = with_state(x, &to_state(x).predict(dt));
+        let phi = (-dt / p.gps_offset_tau_s).exp();
+        y[5] *= phi;
+        y[6] *= phi;
+        y
     }
 
     fn gps(
@@ -721,7 +821,7 @@ mod tests {
     /// Runs a unicycle with constant speed/yaw rate, GPS at 2 Hz; returns, for every fix after
     /// the first 10 s, the NEES, the position error (m) and the heading error (rad).
     fn run(seed: u64, speed: f64, yaw_rate_dps: f64, secs: f64) -> Vec<(f64, f64, f64)> {
-        let p = params();
+        let p = paper_params();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut ekf = PlatformEkf::new(&p).unwrap();
         let mut truth = PlatformState {
@@ -752,7 +852,9 @@ mod tests {
 
     #[test]
     fn given_straight_and_turning_unicycle_when_filtered_then_converges_with_consistent_nees() {
-        let p = params();
+        // The paper's 5-state filter (GPS only: the offset state would be unobservable, its
+        // prior only widening the covariance; its own test is below).
+        let p = paper_params();
         for (speed, yaw) in [(1.0, 0.0), (1.0, -4.0), (5.0, 2.0)] {
             let all: Vec<_> = (0..40)
                 .flat_map(|seed| run(seed, speed, yaw, 40.0))
@@ -893,7 +995,10 @@ mod tests {
 
     #[test]
     fn given_late_vision_measurement_when_inserted_then_equals_in_order_processing() {
-        let p = params();
+        // Without the GPS hold: it judges a fix by the vision in hand, so it depends on the
+        // arrival order by design (here vision comes 0.2 s late, past VISION_LAPSE_S).
+        let mut p = params();
+        p.gps_hold_after_vision_s = 0.0;
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let mut truth = PlatformState {
             p_ne_m: Vector2::new(1.0, 1.0),
@@ -1021,29 +1126,104 @@ mod tests {
         );
     }
 
+    /// A platform turning at 4 deg/s, seen by vision in the autopilot's frame (offset from the
+    /// GPS frame by `offset`) at 30 Hz with GPS at 2 Hz for 6 s, then by GPS alone for 1 s (the
+    /// camera blind by the deck): the error of the estimate against the truth in the
+    /// autopilot's frame at the end (north, east), m.
+    fn blind_by_the_deck(p: &EkfParams, seed: u64, offset: Vector2<f64>) -> Vector2<f64> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let n = Normal::new(0.0, 1.0).unwrap();
+        let mut ekf = PlatformEkf::new(p).unwrap();
+        let mut truth = PlatformState {
+            p_ne_m: Vector2::new(-3.9, -0.1),
+            speed_mps: 1.0,
+            heading_rad: 0.0,
+            yaw_rate_radps: 4f64.to_radians(),
+        };
+        let (dt, sigma_v) = (1.0 / 30.0, 0.02);
+        for k in 0..210 {
+            let t = k as f64 * dt;
+            if k % 15 == 0 {
+                ekf.update(t, &gps(t, &truth, &mut rng, p));
+            }
+            if k < 180 {
+                let noise = Vector2::new(n.sample(&mut rng), n.sample(&mut rng)) * sigma_v;
+                let m = PlatformMeasurement {
+                    t_s: t,
+                    source: MeasurementSource::Vision,
+                    p_ne_m: truth.p_ne_m + offset + noise,
+                    heading_rad: Some(truth.heading_rad + n.sample(&mut rng) * 0.01),
+                    cov_p_m2: Matrix2::identity() * sigma_v.powi(2),
+                    var_heading_rad2: 1e-4,
+                    p_d_m: None,
+                    var_d_m2: 0.0,
+                };
+                ekf.update(t, &m);
+            }
+            truth = truth.predict(dt);
+        }
+        let e = ekf.estimate_at(210.0 * dt).unwrap();
+        e.state.p_ne_m - (truth.p_ne_m + offset)
+    }
+
+    #[test]
+    fn given_the_gps_frame_offset_when_vision_is_lost_then_the_fixes_do_not_pull_the_estimate() {
+        // Given the autopilot's frame 0.5 m off the GPS frame (EKF2's own position error)
+        let offset = Vector2::new(0.4, -0.3);
+        let toward_gps = -offset.normalize();
+        let with = params();
+        assert!(with.gps_offset_sigma_m > 0.0 && with.gps_hold_after_vision_s >= 1.0);
+        let mut without = with.clone();
+        without.gps_offset_sigma_m = 0.0;
+        without.gps_hold_after_vision_s = 0.0;
+        // When the camera loses the tags and GPS alone comes for 1 s: the mean error over 200
+        // runs along the offset (the pull towards the GPS frame) and its spread
+        let stats = |p: &EkfParams| {
+            let e: Vec<Vector2<f64>> = (0..200).map(|s| blind_by_the_deck(p, s, offset)).collect();
+            let pull = e.iter().map(|v| v.dot(&toward_gps)).sum::<f64>() / 200.0;
+            let rms = (e.iter().map(|v| v.norm_squared()).sum::<f64>() / 200.0).sqrt();
+            (pull, rms)
+        };
+        let ((pull_with, rms_with), (pull_without, rms_without)) = (stats(&with), stats(&without));
+        eprintln!(
+            "after 1 s blind: pull {pull_with:.3} m, rms {rms_with:.3} m with the offset state \
+             and the hold; pull {pull_without:.3} m, rms {rms_without:.3} m without"
+        );
+        // Then the paper's filter is pulled towards the GPS frame (each fix's innovation holds
+        // the offset; measured 4.8 cm) and its spread is wider (the fixes' error turned into
+        // speed: measured 0.18 vs 0.11 m); with the offset state and the hold the mean pull is
+        // within the mean's noise (200 runs of a ~0.1 m spread: its sigma is ~7 mm)
+        assert!(pull_without > 0.012, "without: pull {pull_without} m");
+        assert!(pull_with.abs() < 0.012, "with: pull {pull_with} m");
+        assert!(
+            rms_with < 0.9 * rms_without,
+            "rms {rms_with} vs {rms_without} m"
+        );
+    }
+
     #[test]
     fn given_analytic_jacobian_then_matches_finite_differences() {
         let p = params();
         for w in [0.0, 1e-7, 0.3, -0.7] {
-            let x = Vector5::new(1.0, -2.0, 1.5, 0.7, w);
+            let x = StateVec::from_column_slice(&[1.0, -2.0, 1.5, 0.7, w, 0.3, -0.2]);
             let dt = 0.5;
-            let (_, p1) = propagate(&p, &x, &Matrix5::zeros(), dt);
+            let (_, p1) = propagate(&p, &x, &StateCov::zeros(), dt);
             // With P = 0, P1 = Q; use P = e_i e_iᵀ to extract F columns: F e_i e_iᵀ Fᵀ.
-            let mut fd = Matrix5::zeros();
-            for i in 0..5 {
+            let mut fd = StateCov::zeros();
+            for i in 0..7 {
                 let h = 1e-6;
                 let mut a = x;
                 let mut b = x;
                 a[i] += h;
                 b[i] -= h;
-                let fa = from_state(&to_state(&a).predict(dt));
-                let fb = from_state(&to_state(&b).predict(dt));
+                let fa = step(&p, &a, dt);
+                let fb = step(&p, &b, dt);
                 let mut col = (fa - fb) / (2.0 * h);
                 col[3] = wrap_pi(fa[3] - fb[3]) / (2.0 * h);
                 fd.set_column(i, &col);
             }
-            for i in 0..5 {
-                let mut e = Matrix5::zeros();
+            for i in 0..7 {
+                let mut e = StateCov::zeros();
                 e[(i, i)] = 1.0;
                 let (_, pi) = propagate(&p, &x, &e, dt);
                 let got = pi - p1;

@@ -130,6 +130,14 @@ impl AutopilotState {
         }
     }
 
+    /// As [`Self::new`], with the vehicle position smoothed with time constant
+    /// `position_smoothing_s` (0: as reported; see [`VehicleTelemetry`]).
+    pub fn with_smoothing(frame: Option<LocalFrame>, position_smoothing_s: f64) -> Self {
+        let mut s = Self::new(frame);
+        s.vehicle.position_smoothing_s = position_smoothing_s;
+        s
+    }
+
     /// Whether to send [`origin_requests`] now (shell time `t_s`): the origin is unknown, the
     /// link is `ready`, and the last request is older than [`ORIGIN_REQUEST_PERIOD_S`]; records
     /// the request.

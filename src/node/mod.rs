@@ -272,7 +272,10 @@ impl CompanionNode {
             mission: Mission::new(params),
             time_base,
             clock: AutopilotClock::new(),
-            ap: AutopilotState::new(configured_frame(params)),
+            ap: AutopilotState::with_smoothing(
+                configured_frame(params),
+                params.app.position_smoothing_s,
+            ),
             poses: PoseHistory::new(params.vision.pose_history_len, params.vision.max_pose_gap_s),
             pending: Vec::with_capacity(64),
             last_attitude_cmd: None,
@@ -302,7 +305,10 @@ impl CompanionNode {
         self.lander.reset();
         self.mission = Mission::new(&self.params);
         self.clock = AutopilotClock::new();
-        self.ap = AutopilotState::new(configured_frame(&self.params));
+        self.ap = AutopilotState::with_smoothing(
+            configured_frame(&self.params),
+            self.params.app.position_smoothing_s,
+        );
         self.poses.clear();
         self.pending.clear();
         self.last_attitude_cmd = None;
@@ -868,6 +874,7 @@ impl CompanionNode {
                 UpdateOutcome::Initialized => ("initialized", None),
                 UpdateOutcome::TooOld => ("too_old", None),
                 UpdateOutcome::Ignored => ("ignored", None),
+                UpdateOutcome::Held => ("held", None),
             };
             out.records.push((
                 now,
@@ -960,7 +967,8 @@ impl CompanionNode {
                         self.status.est_touchdown_error_m = Some(distance_m);
                         self.status.est_rel_speed_mps = Some(rel_speed_mps);
                     }
-                    TransitionReason::AutopilotLanded { distance_m } => {
+                    TransitionReason::AutopilotLanded { distance_m }
+                    | TransitionReason::DeckContact { distance_m, .. } => {
                         self.status.est_touchdown_error_m = Some(distance_m);
                     }
                     _ => {}

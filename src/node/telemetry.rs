@@ -9,6 +9,13 @@
 //! the reported velocity, `p(t_att) = p(t_pos) + v (t_att − t_pos)`, and the pose history
 //! interpolates between these dense samples (and carries the newest one with its velocity and
 //! body rates up to `vision.max_pose_gap_s`).
+//!
+//! The position may be smoothed (`app.position_smoothing_s` = τ > 0): a complementary filter
+//! on the reported velocity, p̂ ← p̂⁻ + α (p − p̂⁻) with p̂⁻ = p̂ + v Δt and α = Δt / (τ + Δt),
+//! so the white noise of each LOCAL_POSITION_NED (a few cm per sample at 50 Hz) does not reach
+//! the controller's position error, the End test or the vision measurements undamped. A sample
+//! farther than [`SMOOTHING_SNAP_M`] from the prediction, or after a gap, is taken as it is (an
+//! estimator reset is not smeared over τ).
 
 use crate::lander::VehicleState;
 use crate::vision::VehiclePose;
@@ -18,6 +25,9 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 /// Longest carry-forward of a position with its velocity, s: beyond it the attitude sample is
 /// not turned into a pose (the position stream has stopped).
 pub const MAX_CARRY_S: f64 = 0.1;
+
+/// A position this far from the smoothed prediction is taken as it is, m.
+pub const SMOOTHING_SNAP_M: f64 = 0.3;
 
 /// The newest vehicle state from telemetry. Pure: times are the messages' own.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -34,6 +44,8 @@ pub struct VehicleTelemetry {
     pub w_frd_radps: Vector3<f64>,
     /// Time of the newest attitude, s (NaN before the first).
     pub t_att_s: f64,
+    /// Time constant τ of the position smoothing, s (0: the positions as reported).
+    pub position_smoothing_s: f64,
 }
 
 impl Default for VehicleTelemetry {
@@ -45,6 +57,7 @@ impl Default for VehicleTelemetry {
             q_ned_frd: UnitQuaternion::identity(),
             w_frd_radps: Vector3::zeros(),
             t_att_s: f64::NAN,
+            position_smoothing_s: 0.0,
         }
     }
 }
@@ -57,8 +70,21 @@ impl VehicleTelemetry {
 
     /// LOCAL_POSITION_NED: the new position and velocity; returns the pose sample at its time.
     pub fn on_local_position(&mut self, p: &LOCAL_POSITION_NED_DATA) -> Option<VehiclePose> {
-        self.t_pos_s = f64::from(p.time_boot_ms) * 1e-3;
-        self.p_ned_m = Vector3::new(f64::from(p.x), f64::from(p.y), f64::from(p.z));
+        let t_s = f64::from(p.time_boot_ms) * 1e-3;
+        let p_meas = Vector3::new(f64::from(p.x), f64::from(p.y), f64::from(p.z));
+        let dt_s = t_s - self.t_pos_s;
+        let tau = self.position_smoothing_s;
+        self.p_ned_m = if tau > 0.0 && dt_s > 0.0 && dt_s <= MAX_CARRY_S {
+            let pred = self.p_ned_m + self.v_ned_mps * dt_s;
+            if (p_meas - pred).norm() <= SMOOTHING_SNAP_M {
+                pred + (p_meas - pred) * (dt_s / (tau + dt_s))
+            } else {
+                p_meas
+            }
+        } else {
+            p_meas
+        };
+        self.t_pos_s = t_s;
         self.v_ned_mps = Vector3::new(f64::from(p.vx), f64::from(p.vy), f64::from(p.vz));
         Some(self.pose_at(self.t_pos_s))
     }
@@ -138,6 +164,43 @@ mod tests {
         assert!((s.p_ned_m.x - (2.0 + MAX_CARRY_S)).abs() < 1e-6 && s.t_s == 1.0);
         // A tick before the message (clock jitter): not propagated backwards
         assert!((t.state_at(0.99).expect("state").p_ned_m.x - 2.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn given_smoothing_when_positions_are_noisy_then_the_noise_is_damped_and_a_jump_is_taken() {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        // Given 2 cm white noise on a vehicle moving north at 1 m/s, 50 Hz
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let n = Normal::new(0.0, 0.02).unwrap();
+        let run = |tau: f64, rng: &mut rand_chacha::ChaCha8Rng| {
+            let mut t = VehicleTelemetry {
+                position_smoothing_s: tau,
+                ..VehicleTelemetry::default()
+            };
+            let mut sq = 0.0;
+            for k in 0..500u32 {
+                let truth = 0.02 * f64::from(k);
+                t.on_local_position(&pos(1000 + 20 * k, (truth + n.sample(rng)) as f32, 1.0));
+                if k >= 50 {
+                    sq += (t.p_ned_m.x - truth).powi(2);
+                }
+            }
+            (sq / 450.0).sqrt()
+        };
+        let (raw, smoothed) = (run(0.0, &mut rng), run(0.1, &mut rng));
+        // When smoothed with tau = 0.1 s: alpha = 1/6, the white noise's sigma falls by
+        // sqrt(alpha / (2 - alpha)) = 0.30 (0.6 cm), with no lag on the constant velocity
+        // Then (0.45: room for the sample's spread)
+        assert!(smoothed < 0.45 * raw, "{smoothed} vs {raw}");
+        // And a jump beyond SMOOTHING_SNAP_M (an estimator reset) is taken as it is
+        let mut t = VehicleTelemetry {
+            position_smoothing_s: 0.1,
+            ..VehicleTelemetry::default()
+        };
+        t.on_local_position(&pos(1000, 0.0, 0.0));
+        t.on_local_position(&pos(1020, 1.0, 0.0));
+        assert!((t.p_ned_m.x - 1.0).abs() < 1e-6);
     }
 
     fn pos(t_ms: u32, x: f32, vx: f32) -> LOCAL_POSITION_NED_DATA {
