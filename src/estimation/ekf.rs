@@ -11,7 +11,9 @@
 //!   the camera loses the tags by the deck, the fixes then keep the estimate where vision left
 //!   it instead of pulling it by the offset (which put the feet off the deck's rear edge).
 //!   Full state x = [px, py, v, θ, θ̇, bx, by]; `gps_offset_sigma_m = 0` is the paper's 5-state
-//!   filter.
+//!   filter. Before the first vision measurement the offset is unobservable and the fixes
+//!   measure p alone (following on GPS is the paper's filter: with the offset taking a share of
+//!   every innovation, real PX4 SIH's GPS-only follow lagged, standoff p95 3.1 m against 0.45 m).
 //! - Hold: a GPS fix dated 0.2 s to `gps_hold_after_vision_s` after the newest vision
 //!   measurement is not fused (the prediction from the vision-anchored state is better for a
 //!   short gap than a fix 0.3 m off, which the process noise turns into a velocity error); it
@@ -198,6 +200,10 @@ pub struct PlatformEkf {
     history: VecDeque<Entry>,
     consecutive_rejects: [u32; 2],
     status: EkfStatus,
+    /// Time of the oldest accepted vision measurement (infinite before one): GPS fixes from then
+    /// on measure the reference point plus the offset; before it the offset is unobservable and
+    /// the fixes measure the point (the paper's filter: following on GPS alone is unchanged).
+    first_vision_s: f64,
 }
 
 /// Errors building the filter. None at present: its parameters' ranges (`ekf.gate_probability`
@@ -360,6 +366,7 @@ impl PlatformEkf {
             history: VecDeque::with_capacity(HISTORY_CAPACITY),
             consecutive_rejects: [0; 2],
             status: Self::fresh_status(),
+            first_vision_s: f64::INFINITY,
         })
     }
 
@@ -383,6 +390,7 @@ impl PlatformEkf {
         self.history.clear();
         self.consecutive_rejects = [0; 2];
         self.status = Self::fresh_status();
+        self.first_vision_s = f64::INFINITY;
     }
 
     /// Gate thresholds (χ² quantiles) for 2 and 3 degrees of freedom.
@@ -430,7 +438,7 @@ impl PlatformEkf {
         let vb = self.params.gps_offset_sigma_m.powi(2);
         for i in 0..2 {
             p[(5 + i, 5 + i)] = vb;
-            if m.source == MeasurementSource::Gps {
+            if m.source == MeasurementSource::Gps && self.first_vision_s <= m.t_s {
                 p[(i, i)] += vb;
                 p[(i, 5 + i)] = -vb;
                 p[(5 + i, i)] = -vb;
@@ -456,8 +464,9 @@ impl PlatformEkf {
         m: &PlatformMeasurement,
     ) -> (StateVec, StateCov, UpdateOutcome) {
         let (xp, pp) = propagate(&self.params, x, p, m.t_s - t_prev);
-        // A GPS fix measures the reference point plus the GPS frame's offset; vision the point.
-        let b = if m.source == MeasurementSource::Gps {
+        // A GPS fix measures the reference point plus the GPS frame's offset (once vision has
+        // anchored the autopilot's frame); vision the point.
+        let b = if m.source == MeasurementSource::Gps && self.first_vision_s <= m.t_s {
             1.0
         } else {
             0.0
@@ -561,6 +570,9 @@ impl PlatformEkf {
         if !self.initialized {
             return match m.heading_rad {
                 Some(h) => {
+                    if m.source == MeasurementSource::Vision {
+                        self.first_vision_s = m.t_s;
+                    }
                     self.init_from(m, h);
                     self.after_accept(m, f64::NAN);
                     self.history.push_back(Entry {
@@ -584,6 +596,10 @@ impl PlatformEkf {
             self.status.held_gps += 1;
             return UpdateOutcome::Held;
         }
+        let first_vision_before = self.first_vision_s;
+        if m.source == MeasurementSource::Vision {
+            self.first_vision_s = self.first_vision_s.min(m.t_s);
+        }
         let outcome = if m.t_s >= self.t_s {
             let (x, p, o) = self.fuse(self.t_s, &self.x, &self.p, m);
             if let UpdateOutcome::Accepted { .. } = o {
@@ -596,6 +612,14 @@ impl PlatformEkf {
         } else {
             self.insert_late(m)
         };
+        if !matches!(
+            outcome,
+            UpdateOutcome::Accepted { .. } | UpdateOutcome::Rejected { .. }
+        ) {
+            // Not fused (too old, not invertible): the anchoring did not happen. A rejection
+            // is settled below (a re-initialisation on it anchors).
+            self.first_vision_s = first_vision_before;
+        }
         let outcome = match outcome {
             UpdateOutcome::Accepted { nis } => {
                 self.consecutive_rejects[src] = 0;
@@ -636,6 +660,7 @@ impl PlatformEkf {
                     self.after_accept(m, nis);
                     UpdateOutcome::Reinitialized { nis }
                 } else {
+                    self.first_vision_s = first_vision_before;
                     outcome
                 }
             }
@@ -1164,6 +1189,38 @@ mod tests {
         }
         let e = ekf.estimate_at(210.0 * dt).unwrap();
         e.state.p_ne_m - (truth.p_ne_m + offset)
+    }
+
+    #[test]
+    fn given_gps_alone_then_the_offset_state_leaves_the_papers_filter_unchanged() {
+        // Given fixes of a turning platform and no vision (following on GPS, `--camera none`)
+        let (with, paper) = (params(), paper_params());
+        assert!(with.gps_offset_sigma_m > 0.0);
+        let (mut a, mut b) = (
+            PlatformEkf::new(&with).unwrap(),
+            PlatformEkf::new(&paper).unwrap(),
+        );
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut truth = PlatformState {
+            p_ne_m: Vector2::zeros(),
+            speed_mps: 1.0,
+            heading_rad: 0.2,
+            yaw_rate_radps: 0.1,
+        };
+        for k in 0..120 {
+            let t = 0.5 * f64::from(k);
+            let m = gps(t, &truth, &mut rng, &with);
+            // When both filters take them
+            a.update(t, &m);
+            b.update(t, &m);
+            truth = truth.predict(0.5);
+        }
+        // Then the estimates are the same (the offset is unobservable without vision: it
+        // stays at 0 and takes no share of the innovations)
+        let (ea, eb) = (a.posterior().unwrap(), b.posterior().unwrap());
+        assert!((from_state(&ea.state) - from_state(&eb.state)).norm() < 1e-9);
+        assert!((ea.cov - eb.cov).norm() < 1e-9);
+        assert_eq!(ea.gps_offset_ne_m, Vector2::zeros());
     }
 
     #[test]
