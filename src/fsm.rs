@@ -585,6 +585,22 @@ mod tests {
         }
     }
 
+    /// A fresh FSM on `p` driven into Landing through the nominal path; returns it and the time.
+    fn landing_with(p: &Params) -> (Fsm, f64) {
+        let mut f = Fsm::new(p).unwrap();
+        let h = p.fsm.takeoff_height_m;
+        let mut t = 0.0;
+        while f.state() == FlightState::StandBy {
+            f.update(t, &hovering(t, h));
+            t += 0.1;
+        }
+        let mut i = hovering(t, h);
+        i.last_detection_s = Some(t);
+        f.update(t, &i);
+        assert_eq!(f.state(), FlightState::Landing);
+        (f, t)
+    }
+
     /// Drives a fresh FSM into `target` through the nominal path; returns it and the time.
     fn fsm_in(target: FlightState) -> (Fsm, f64) {
         let p = params();
@@ -700,18 +716,7 @@ mod tests {
         // Given a blind timeout longer than the paper's 0.8 s
         let mut p = params();
         p.fsm.lost_detection_blind_timeout_s = 1.6;
-        let mut f = Fsm::new(&p).unwrap();
-        let h = p.fsm.takeoff_height_m;
-        let mut t = 0.0;
-        while f.state() == FlightState::StandBy {
-            f.update(t, &hovering(t, h));
-            t += 0.1;
-        }
-        let mut i = hovering(t, h);
-        i.last_detection_s = Some(t);
-        f.update(t, &i);
-        assert_eq!(f.state(), FlightState::Landing);
-        let t0 = t;
+        let (mut f, t0) = landing_with(&p);
         // The vehicle low over the touchdown point, but too high for End (blind zone: 0.25 m)
         let pf = platform(t0);
         let target = f.touchdown_point_ned_m(&pf.state);
@@ -747,15 +752,7 @@ mod tests {
         );
         // And outside the zone (0.5 m behind the touchdown point, or 0.4 m up) the paper's 0.8 s holds
         for (height_m, behind_m) in [(0.2, 0.5), (0.4, 0.0)] {
-            let mut f = Fsm::new(&p).unwrap();
-            let mut t = 0.0;
-            while f.state() == FlightState::StandBy {
-                f.update(t, &hovering(t, h));
-                t += 0.1;
-            }
-            let mut i = hovering(t, h);
-            i.last_detection_s = Some(t);
-            f.update(t, &i);
+            let (mut f, t) = landing_with(&p);
             let mut late = at(t + 0.81, height_m, behind_m);
             late.last_detection_s = Some(t);
             let tr = f.update(t + 0.81, &late).transition.unwrap();
@@ -772,17 +769,7 @@ mod tests {
         // Given deck-contact detection on (0.15 s) and a vehicle in Landing
         let mut p = params();
         p.fsm.contact_hold_s = 0.15;
-        let mut f = Fsm::new(&p).unwrap();
-        let h = p.fsm.takeoff_height_m;
-        let mut t = 0.0;
-        while f.state() == FlightState::StandBy {
-            f.update(t, &hovering(t, h));
-            t += 0.1;
-        }
-        let mut i = hovering(t, h);
-        i.last_detection_s = Some(t);
-        f.update(t, &i);
-        assert_eq!(f.state(), FlightState::Landing);
+        let (mut f, t) = landing_with(&p);
         let pf = platform(t);
         let target = f.touchdown_point_ned_m(&pf.state);
         // 0.12 m behind the touchdown point: outside the safe box (its rear 0.15 m inside the
