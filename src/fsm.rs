@@ -463,16 +463,15 @@ impl Fsm {
             }
             FlightState::Landing => {
                 let age_s = input.last_detection_s.map_or(f64::INFINITY, |t| now_s - t);
-                let over_deck = input.platform.map(|pf| {
-                    let target = self.touchdown_point_ned_m(&pf.state);
-                    (v.p_ned_m - target).xy().norm()
-                });
+                let target = input
+                    .platform
+                    .map(|pf| self.touchdown_point_ned_m(&pf.state));
+                let horizontal_m = target.map_or(f64::INFINITY, |t| (v.p_ned_m - t).xy().norm());
+                let height_m = -v.p_ned_m.z - self.deck_height_m;
                 // Low over the deck a forward camera cannot see the tags: the blind zone waits
                 // longer before giving the landing up.
-                let blind = over_deck.is_some_and(|d| {
-                    d <= self.p.blind_zone_radius_m
-                        && -v.p_ned_m.z - self.deck_height_m <= self.p.blind_zone_height_m
-                });
+                let blind = horizontal_m <= self.p.blind_zone_radius_m
+                    && height_m <= self.p.blind_zone_height_m;
                 let timeout_s = if blind {
                     self.p.lost_detection_blind_timeout_s
                 } else {
@@ -484,9 +483,7 @@ impl Fsm {
                         TransitionReason::DetectionLost { age_s },
                     ));
                 }
-                let pf = input.platform?;
-                let target = self.touchdown_point_ned_m(&pf.state);
-                let horizontal_m = over_deck.unwrap_or(f64::INFINITY);
+                let (pf, target) = (input.platform?, target?);
                 // On the deck already (the land detector fired): stop, wherever on the deck.
                 if input.autopilot_landed && horizontal_m <= self.half_deck_m {
                     return Some((
@@ -500,7 +497,6 @@ impl Fsm {
                 let v_pf = pf.state.v_ne_mps();
                 let v_rel = v.v_ned_mps - Vector3::new(v_pf.x, v_pf.y, 0.0);
                 let rel_speed_mps = v_rel.norm();
-                let height_m = -v.p_ned_m.z - self.deck_height_m;
                 // Set down on the deck by the wind before the End test passed (outside the safe
                 // box, say): at rest relative to it, low, within the deck. A controller that
                 // keeps flying against the deck bounces off or tips the frame over.
