@@ -728,6 +728,7 @@ impl Lander {
                 uav: x0,
                 platform: pf.state,
                 deck_height_m: self.deck.height_m(),
+                deck_height_sigma_m: self.deck.sigma_at(now_s),
             },
         );
         let accepted = res.replanned;

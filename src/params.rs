@@ -265,6 +265,9 @@ pub struct PlannerParams {
     pub search_offset_behind_m: f64,
     /// Search: rendezvous height above the deck, m.
     pub search_height_above_deck_m: f64,
+    /// Search flies this many standard deviations of the deck height's estimate higher (the
+    /// params file's prior before a tag measured it; `planning::search_target`), 1.
+    pub search_height_margin_sigma: f64,
     /// Landing: touchdown point behind the tag's vertical plate (>= half the frame length), m.
     pub landing_offset_behind_m: f64,
     /// Landing: the reference stays at least this far behind the vertical plate while the
@@ -1095,6 +1098,11 @@ impl Params {
             "planner.search_height_above_deck_m",
             p.search_height_above_deck_m,
             20.0,
+        )?;
+        nonneg(
+            "planner.search_height_margin_sigma",
+            p.search_height_margin_sigma,
+            10.0,
         )?;
         check_range(
             "planner.landing_offset_behind_m",

@@ -108,6 +108,13 @@ impl DeckHeight {
         self.height_m
     }
 
+    /// Its standard deviation at `now_s`, m: the prior's before a tag measured it, then the
+    /// filter's, grown by the frame's drift since the newest measurement (σ² + q² (t − t_k)).
+    pub fn sigma_at(&self, now_s: f64) -> f64 {
+        let since_s = self.t_s.map_or(0.0, |t| (now_s - t).max(0.0));
+        (self.var_m2 + self.drift_m2_per_s * since_s).sqrt()
+    }
+
     /// Whether a tag pose has measured it (else it is the params file's value).
     pub fn measured(&self) -> bool {
         self.measurements > 0
@@ -161,6 +168,24 @@ mod tests {
             deck_height_drift_m_per_sqrt_s: 0.02,
             deck_height_gate_sigma: 4.0,
         }
+    }
+
+    #[test]
+    fn given_a_measured_deck_when_the_tags_are_lost_then_its_sigma_grows_with_the_drift() {
+        // Given the prior (0.5 m) and then a 1 cm tag pose at t = 10 s
+        let p = params();
+        let mut d = DeckHeight::new(&p);
+        assert!(
+            (d.sigma_at(10.0) - 0.5).abs() < 1e-12,
+            "the prior's sigma before a tag"
+        );
+        d.update(10.0, -0.4, 1e-4);
+        let s0 = d.sigma_at(10.0);
+        assert!(s0 < 0.011, "measured: {s0}");
+        // When 100 s pass without a tag
+        let s = d.sigma_at(110.0);
+        // Then sigma^2 grew by q^2 * 100 s (q = 0.02 m/sqrt(s): +0.04 m^2)
+        assert!((s * s - (s0 * s0 + 0.04)).abs() < 1e-12, "{s}");
     }
 
     #[test]

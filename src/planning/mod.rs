@@ -124,6 +124,9 @@ pub struct PlanInput {
     pub platform: PlatformState,
     /// Deck height above the local origin, m (NED z of the deck = −deck_height_m).
     pub deck_height_m: f64,
+    /// Standard deviation of `deck_height_m` at `now_s`, m (Search flies
+    /// `planner.search_height_margin_sigma` of them higher).
+    pub deck_height_sigma_m: f64,
 }
 
 /// Outcome kind of the last replan.
@@ -370,7 +373,13 @@ impl Planner {
         let dt = p.dt_s;
         let lat = p.latency_s;
         let target_at = |t: f64| match mode {
-            PlanMode::Search => search_target(&p, &input.platform, input.deck_height_m, lat + t),
+            PlanMode::Search => search_target(
+                &p,
+                &input.platform,
+                input.deck_height_m,
+                input.deck_height_sigma_m,
+                lat + t,
+            ),
             PlanMode::Landing | PlanMode::Descend => {
                 landing_target(&p, &input.platform, input.deck_height_m, lat + t)
             }

@@ -48,20 +48,30 @@ fn on_platform(
 
 /// Search (rendezvous) target predicted `lead_time_s` ahead (the planner passes the compute
 /// latency plus the planned duration, so the plan ends where the point will be):
-/// P(now + lead) − search_offset_behind · h at NED z = −(deck + search_height_above_deck), the
-/// tag in view of the front camera (paper II-B: "offset by a small distance backwards");
-/// final velocity = platform velocity (horizontal, vertical 0), final acceleration 0.
+/// P(now + lead) − search_offset_behind · h at NED z = −(deck + search_height_above_deck +
+/// k σ_deck), the tag in view of the front camera (paper II-B: "offset by a small distance
+/// backwards"); final velocity = platform velocity (horizontal, vertical 0), final
+/// acceleration 0.
+///
+/// k σ_deck (k = `search_height_margin_sigma`, σ_deck = `deck_sigma_m`, the deck height's
+/// standard deviation in the autopilot's frame) is not in the paper: its Search flies on a
+/// measured relative position. Before a tag has measured the deck, its height is the params
+/// file's above the take-off ground, in a frame whose vertical error is the autopilot's: PX4
+/// SIH's GPS-referenced EKF2 height was 0.37 m (1 sigma) off its truth, and at 0.75 m above
+/// the ground the vehicle struck it three times in 90 s of GPS-only following.
 pub fn search_target(
     params: &PlannerParams,
     platform_now: &PlatformState,
     deck_height_m: f64,
+    deck_sigma_m: f64,
     lead_time_s: f64,
 ) -> KinematicState {
+    let margin_m = params.search_height_margin_sigma * deck_sigma_m.max(0.0);
     on_platform(
         platform_now,
         lead_time_s,
         params.search_offset_behind_m,
-        -(deck_height_m + params.search_height_above_deck_m),
+        -(deck_height_m + params.search_height_above_deck_m + margin_m),
         0.0,
     )
 }

@@ -364,20 +364,24 @@ fn given_a_turning_platform_when_search_planned_then_plan_ends_on_the_point_pred
         (lead - p.latency_s - traj.duration_s()).abs() < 1e-9,
         "lead {lead}"
     );
-    // the target is the rendezvous point predicted for that lead (behind P, Search height,
-    // platform velocity),
-    let xf = search_target(&p, &platform(), 0.4, lead);
+    // the target is the rendezvous point predicted for that lead (behind P, Search height plus
+    // the margin of the deck height's sigma, platform velocity),
+    let xf = search_target(&p, &platform(), 0.4, DECK_SIGMA_M, lead);
     assert!((xf.p_ned_m - out.target.p_ned_m).norm() < 1e-12);
     let pf = platform().predict(lead);
     let rel = Vector2::new(xf.p_ned_m.x, xf.p_ned_m.y) - pf.p_ne_m;
     assert!((rel.dot(&pf.heading_unit()) + p.search_offset_behind_m).abs() < 1e-12);
-    assert!((xf.p_ned_m.z + 0.4 + p.search_height_above_deck_m).abs() < 1e-12);
+    let margin_m = p.search_height_margin_sigma * DECK_SIGMA_M;
+    assert!(margin_m > 0.0, "the shipped params fly a margin");
+    assert!((xf.p_ned_m.z + 0.4 + p.search_height_above_deck_m + margin_m).abs() < 1e-12);
     // and the plan ends on it.
     let end = traj.final_state().expect("end");
     assert!((end.p_ned_m - xf.p_ned_m).amax() <= TERMINAL_ABS_TOL);
     assert!((end.v_ned_mps - xf.v_ned_mps).amax() <= TERMINAL_ABS_TOL);
     // The mean approach speed relative to the platform is capped by search_cruise_speed_mps.
-    let d_rel = (search_target(&p, &platform(), 0.4, p.latency_s).p_ned_m - uav.p_ned_m).norm();
+    let d_rel = (search_target(&p, &platform(), 0.4, DECK_SIGMA_M, p.latency_s).p_ned_m
+        - uav.p_ned_m)
+        .norm();
     assert!(
         traj.duration_s() + 1e-9 >= d_rel / p.search_cruise_speed_mps,
         "{} s for {d_rel} m",
@@ -410,8 +414,12 @@ fn input(mode: PlanMode, uav: KinematicState) -> PlanInput {
         uav,
         platform: platform(),
         deck_height_m: 0.4,
+        deck_height_sigma_m: DECK_SIGMA_M,
     }
 }
+
+/// The deck height's standard deviation of [`input`], m.
+const DECK_SIGMA_M: f64 = 0.1;
 
 #[test]
 fn given_an_unreachable_target_when_replanned_then_failure_reported_and_previous_plan_kept() {
@@ -670,6 +678,7 @@ fn given_the_paper_moving_scenario_when_replanned_every_step_then_no_failure_and
             uav,
             platform: platform0.predict(now),
             deck_height_m: 0.4,
+            deck_height_sigma_m: 0.0,
         };
         let out = planner.update(now, &input);
         assert!(out.replanned, "step {k}: {:?}", out.status);
@@ -765,6 +774,7 @@ fn given_a_fast_platform_when_landing_planned_then_the_plan_ends_on_the_touchdow
         uav,
         platform: pf,
         deck_height_m: 0.4,
+        deck_height_sigma_m: 0.0,
     };
     let out = planner.update(t0, &inp);
     assert!(out.replanned, "{:?}", out.status);

@@ -68,6 +68,29 @@ class Gcs(threading.Thread):
                 self.z.append((t, msg.z))
 
 
+def load_params(path):
+    """The params file at `path` as a dict, its `base` chain merged under it (as dynland does)."""
+    import tomllib
+    with open(path, "rb") as f:
+        top = tomllib.load(f)
+    base = top.pop("base", None)
+    merged = load_params(Path(path).parent / base) if base else {}
+    for key, value in top.items():
+        if isinstance(value, dict):
+            merged.setdefault(key, {}).update(value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def search_height_m(params):
+    """The height above the take-off ground that Search flies without a tag: the params file's
+    deck height, the Search height above it, and the margin of the deck height's prior sigma."""
+    pf, pl = params["platform"], params["planner"]
+    return (pf["deck_height_m"] + pl["search_height_above_deck_m"]
+            + pl["search_height_margin_sigma"] * pf["deck_height_prior_sigma_m"])
+
+
 def follow_stats(log, from_s=10.0, to_s=70.0):
     """(FSM transitions, height above the ground at arming samples, distances to the standoff)
     from `from_s` to `to_s` of Search (the app's log: its vehicle state and platform estimate)."""
@@ -157,7 +180,8 @@ class Px4Sih(unittest.TestCase):
         ds_p95 = sorted(ds)[int(0.95 * len(ds))]
         print(f"[px4] Search 10-70 s: height {hs_mean:.2f} +- {statistics.pstdev(hs):.2f} m, "
               f"standoff distance median {ds_med:.2f} m, p95 {ds_p95:.2f} m, max {max(ds):.2f} m")
-        search_h = 0.4 + 0.35  # platform.deck_height_m + planner.search_height_above_deck_m
+        search_h = search_height_m(load_params(PARAMS))
+        print(f"[px4] Search height {search_h:.2f} m above the take-off ground (params)")
         self.assertLess(abs(hs_mean - search_h), 0.3)
         self.assertLess(ds_p95, 1.0)
         # PX4: AUTO.LOITER (main 4, sub 3) after the hand-back, within 4 s of the last fix.

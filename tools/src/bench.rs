@@ -170,6 +170,8 @@ fn planner_scenario(params: &Params) -> Result<(Vec<f64>, Vec<f64>, usize), Stri
             uav,
             platform: platform0.predict(now),
             deck_height_m: params.platform.deck_height_m,
+            // The deck measured by the tags (a few mm): no Search margin to speak of.
+            deck_height_sigma_m: 0.0,
         };
         let t = Instant::now();
         let out = planner.update(now, &input);
