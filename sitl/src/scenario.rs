@@ -405,6 +405,13 @@ pub struct TelemetryConfig {
     pub baro_offset_min_m: f64,
     /// Vertical random-walk drift, m per square root of a second.
     pub baro_drift_m_per_sqrt_s: f64,
+    /// Vertical position error (Gauss-Markov, on top of the offset and the drift), 1 sigma, m
+    /// (default 0: none).
+    #[serde(default)]
+    pub vert_error_sigma_m: f64,
+    /// Correlation time of the vertical position error, s (default 1 s; unused at sigma 0).
+    #[serde(default = "TelemetryConfig::d_vert_error_tau")]
+    pub vert_error_tau_s: f64,
     /// Attitude noise (Gauss-Markov), 1 sigma per body axis, degrees in the file and here.
     pub att_noise_deg: f64,
     /// Correlation time of the attitude noise, s.
@@ -413,6 +420,12 @@ pub struct TelemetryConfig {
     pub att_bias_max_deg: f64,
     /// Yaw (heading) bias, uniform in +- this, degrees.
     pub yaw_bias_max_deg: f64,
+}
+
+impl TelemetryConfig {
+    fn d_vert_error_tau() -> f64 {
+        1.0
+    }
 }
 
 /// How the emulated autopilot differs from the simulated vehicle (seeded per world).
@@ -950,6 +963,18 @@ impl Scenario {
                 t.baro_drift_m_per_sqrt_s,
                 C(0.0),
                 C(1.0),
+            )?;
+            check(
+                "telemetry.vert_error_sigma_m",
+                t.vert_error_sigma_m,
+                C(0.0),
+                C(5.0),
+            )?;
+            check(
+                "telemetry.vert_error_tau_s",
+                t.vert_error_tau_s,
+                O(0.0),
+                C(3600.0),
             )?;
             check("telemetry.att_noise_deg", t.att_noise_deg, C(0.0), C(10.0))?;
             check(

@@ -13,7 +13,11 @@
 //!   started from its stationary distribution;
 //! - vertical (baro) offset: at boot, its magnitude uniform in [`baro_offset_min_m`,
 //!   `baro_offset_max_m`] and its sign random, plus a random walk of
-//!   `baro_drift_m_per_sqrt_s` (metres per square root of a second);
+//!   `baro_drift_m_per_sqrt_s` (metres per square root of a second), plus a Gauss-Markov error
+//!   (sigma `vert_error_sigma_m`, correlation time `vert_error_tau_s`, started from its
+//!   stationary distribution): PX4 SIH's EKF2, whose height refers to the GNSS by default
+//!   (EKF2_HGT_REF), was 0.38 m (1 sigma) off its truth with a correlation time of 6.6 s in a
+//!   100 s follow (ULog, `vehicle_local_position` against `vehicle_local_position_groundtruth`);
 //! - attitude: a constant bias (roll and pitch uniform in +-`att_bias_max_deg`, yaw in
 //!   +-`yaw_bias_max_deg`) plus Gauss-Markov noise (sigma `att_noise_deg`, `att_noise_tau_s`) per
 //!   body axis, applied as a body-side rotation of the true attitude.
@@ -37,6 +41,7 @@ pub struct EkfErrors {
     e_p: Vector3<f64>,
     bias_xy: Vector2<f64>,
     baro_m: f64,
+    vert_m: f64,
     att_noise: Vector3<f64>,
     att_bias: Vector3<f64>,
 }
@@ -54,6 +59,7 @@ impl EkfErrors {
         let mut n = || -> f64 { StandardNormal.sample(&mut rng) };
         let bias_xy = Vector2::new(n(), n()) * cfg.pos_bias_xy_sigma_m;
         let e_v = Vector3::new(n(), n(), n()) * cfg.vel_noise_mps;
+        let vert_m = n() * cfg.vert_error_sigma_m;
         let att_noise = Vector3::new(n(), n(), n()) * cfg.att_noise_deg.to_radians();
         let mut u = |max: f64| -> f64 { rng.random_range(-1.0..=1.0) * max };
         // One draw r in [-1, 1]: offset = sign(r) (min + |r| (max - min)) (= r max for min 0).
@@ -72,6 +78,7 @@ impl EkfErrors {
             e_p: Vector3::zeros(),
             bias_xy,
             baro_m,
+            vert_m,
             att_noise,
             att_bias,
         }
@@ -107,12 +114,20 @@ impl EkfErrors {
         }
         let n = self.normal();
         self.baro_m += c.baro_drift_m_per_sqrt_s * dt_s.sqrt() * n;
+        let n = self.normal();
+        self.vert_m = gm_step(
+            self.vert_m,
+            c.vert_error_sigma_m,
+            c.vert_error_tau_s,
+            dt_s,
+            n,
+        );
     }
 
     /// The slowly varying position error now (bias, baro and the velocity-driven part; no white
     /// noise), NED m.
     pub fn position_error_m(&self) -> Vector3<f64> {
-        self.e_p + Vector3::new(self.bias_xy.x, self.bias_xy.y, self.baro_m)
+        self.e_p + Vector3::new(self.bias_xy.x, self.bias_xy.y, self.baro_m + self.vert_m)
     }
 
     /// The velocity error now, NED m/s.
@@ -137,5 +152,57 @@ impl EkfErrors {
                 * UnitQuaternion::from_scaled_axis(self.attitude_error_rad()),
             ..*truth
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(vert_sigma_m: f64, vert_tau_s: f64) -> TelemetryConfig {
+        let text = format!(
+            "pos_noise_m = 0.0\nvel_noise_mps = 0.0\nvel_noise_tau_s = 1.0\n\
+             pos_from_vel_tau_s = 1.0\npos_bias_xy_sigma_m = 0.0\npos_bias_xy_tau_s = 1.0\n\
+             baro_offset_max_m = 0.0\nbaro_drift_m_per_sqrt_s = 0.0\n\
+             vert_error_sigma_m = {vert_sigma_m}\nvert_error_tau_s = {vert_tau_s}\n\
+             att_noise_deg = 0.0\natt_noise_tau_s = 1.0\natt_bias_max_deg = 0.0\n\
+             yaw_bias_max_deg = 0.0\n"
+        );
+        toml::from_str(&text).expect("telemetry config")
+    }
+
+    #[test]
+    fn given_a_vertical_error_when_advanced_then_its_sigma_and_correlation_are_the_configs() {
+        // Given sigma 0.38 m and a 6.6 s correlation time (PX4 SIH's EKF2 height), 50 Hz steps
+        let (sigma, tau, dt) = (0.38, 6.6, 0.02);
+        let mut e = EkfErrors::new(&config(sigma, tau), 7);
+        // When 4000 s are advanced
+        let zs: Vec<f64> = (0..200_000)
+            .map(|_| {
+                e.advance(dt);
+                e.position_error_m().z
+            })
+            .collect();
+        // Then its standard deviation is sigma (tolerance 10 %: 600 correlation times give
+        // about 4 % sampling error, 1 sigma) and the lag-tau autocorrelation is 1/e (+-0.1)
+        let n = zs.len() as f64;
+        let mean = zs.iter().sum::<f64>() / n;
+        let var = zs.iter().map(|z| (z - mean).powi(2)).sum::<f64>() / n;
+        assert!(
+            (var.sqrt() / sigma - 1.0).abs() < 0.1,
+            "sigma {}",
+            var.sqrt()
+        );
+        let lag = (tau / dt).round() as usize;
+        let cov = zs
+            .iter()
+            .zip(&zs[lag..])
+            .map(|(a, b)| (a - mean) * (b - mean))
+            .sum::<f64>()
+            / (n - lag as f64);
+        let rho = cov / var;
+        assert!((rho - (-1.0f64).exp()).abs() < 0.1, "autocorrelation {rho}");
+        // and the horizontal axes stay exact (no horizontal error configured)
+        assert_eq!(e.position_error_m().x, 0.0);
     }
 }
