@@ -261,6 +261,7 @@ pub enum FsmError {}
 pub struct Fsm {
     p: FsmParams,
     deck_height_m: f64,
+    deck_sigma_m: f64,
     landing_offset_behind_m: f64,
     landing_height_above_deck_m: f64,
     half_deck_m: f64,
@@ -281,6 +282,7 @@ impl Fsm {
         Ok(Self {
             p,
             deck_height_m: params.platform.deck_height_m,
+            deck_sigma_m: params.platform.deck_height_prior_sigma_m,
             landing_offset_behind_m: params.planner.landing_offset_behind_m,
             landing_height_above_deck_m: params.planner.landing_height_above_deck_m,
             half_deck_m: 0.5
@@ -327,6 +329,11 @@ impl Fsm {
     /// [`crate::estimation::DeckHeight`]), m.
     pub fn set_deck_height(&mut self, deck_height_m: f64) {
         self.deck_height_m = deck_height_m;
+    }
+
+    /// The standard deviation of that height now, m (the deck-contact test widens by it).
+    pub fn set_deck_sigma(&mut self, deck_sigma_m: f64) {
+        self.deck_sigma_m = deck_sigma_m;
     }
 
     /// Touchdown point for a platform state: P − offset · heading, at the landing height above
@@ -500,8 +507,15 @@ impl Fsm {
                 // Set down on the deck by the wind before the End test passed (outside the safe
                 // box, say): at rest relative to it, low, within the deck. A controller that
                 // keeps flying against the deck bounces off or tips the frame over.
+                // "Low" is as far as the deck height is known: since the tags were last seen
+                // the autopilot's height drifts (PX4 SIH's EKF2: 0.1 m in a second), so the
+                // window widens by `contact_height_margin_sigma` of the deck height's sigma, up
+                // to the blind zone's height.
+                let contact_window_m = (self.p.contact_max_height_m
+                    + self.p.contact_height_margin_sigma * self.deck_sigma_m.max(0.0))
+                .min(self.p.blind_zone_height_m.max(self.p.contact_max_height_m));
                 let resting = self.p.contact_hold_s > 0.0
-                    && height_m <= self.p.contact_max_height_m
+                    && height_m <= contact_window_m
                     && rel_speed_mps <= self.p.contact_max_speed_mps
                     && horizontal_m <= self.half_deck_m;
                 if resting {
@@ -768,9 +782,9 @@ mod tests {
         let (mut f, t) = landing_with(&p);
         let pf = platform(t);
         let target = f.touchdown_point_ned_m(&pf.state);
-        // 0.12 m behind the touchdown point: outside the safe box (its rear 0.15 m inside the
+        // 0.17 m behind the touchdown point: outside the safe box (its rear 0.15 m inside the
         // deck's edge), on the deck; feet down: the centre of mass 0.05 m above it
-        let behind_m = 0.12;
+        let behind_m = 0.17;
         assert!(p.platform.deck_length_m - p.planner.landing_offset_behind_m - behind_m > 0.08);
         let resting = |t: f64, v_rel_mps: f64| {
             let mut i = hovering(t, 0.0);
@@ -809,6 +823,39 @@ mod tests {
     }
 
     #[test]
+    fn given_the_deck_height_drifted_since_the_tags_when_at_rest_then_the_contact_window_widens() {
+        // Given deck-contact detection on (0.15 s) and a vehicle at rest on the deck, which the
+        // autopilot's height, drifted since the tags were last seen, puts 0.2 m above it
+        let mut p = params();
+        p.fsm.contact_hold_s = 0.15;
+        let run = |deck_sigma_m: f64| {
+            let (mut f, t) = landing_with(&p);
+            f.set_deck_sigma(deck_sigma_m);
+            let target = f.touchdown_point_ned_m(&platform(t).state);
+            let mut end = None;
+            for k in 0..30 {
+                let tk = t + 0.01 * f64::from(k);
+                let mut i = hovering(tk, 0.0);
+                i.last_detection_s = Some(tk);
+                i.vehicle = Some(VehicleSnapshot {
+                    t_s: tk,
+                    p_ned_m: Vector3::new(target.x, target.y, -(p.platform.deck_height_m + 0.2)),
+                    v_ned_mps: Vector3::new(1.0, 0.0, 0.0),
+                    tilt_rad: 0.0,
+                });
+                end = end.or(f.update(tk, &i).transition);
+            }
+            end
+        };
+        // When the deck height is known to 1 cm (the tags in view): no contact at 0.2 m
+        assert!(run(0.01).is_none());
+        // When it is known to 0.1 m only (a second without tags at 0.1 m/sqrt(s)): the window
+        // is 0.12 + 2 x 0.1 m, capped at the blind zone's 0.25 m: contact, End
+        let tr = run(0.1).expect("End");
+        assert!(matches!(tr.reason, TransitionReason::DeckContact { .. }));
+    }
+
+    #[test]
     fn given_at_touchdown_point_slow_then_landing_to_end_and_end_is_final() {
         let (mut f, t) = fsm_in(FlightState::Landing);
         let pf = platform(t);
@@ -818,7 +865,7 @@ mod tests {
         // Close but too fast relative to the platform: no End.
         i.vehicle = Some(VehicleSnapshot {
             t_s: t,
-            p_ned_m: target + Vector3::new(0.05, 0.0, 0.0),
+            p_ned_m: target + Vector3::new(0.02, 0.0, 0.0),
             v_ned_mps: Vector3::new(2.5, 0.0, 0.0),
             tilt_rad: 0.0,
         });
@@ -826,7 +873,7 @@ mod tests {
         // Matching the platform's 1 m/s: End.
         i.vehicle = Some(VehicleSnapshot {
             t_s: t,
-            p_ned_m: target + Vector3::new(0.05, 0.0, 0.0),
+            p_ned_m: target + Vector3::new(0.02, 0.0, 0.0),
             v_ned_mps: Vector3::new(1.2, 0.0, 0.1),
             tilt_rad: 0.3,
         });
@@ -834,7 +881,7 @@ mod tests {
         assert!(f.update(t, &i).transition.is_none());
         i.vehicle = Some(VehicleSnapshot {
             t_s: t,
-            p_ned_m: target + Vector3::new(0.05, 0.0, 0.0),
+            p_ned_m: target + Vector3::new(0.02, 0.0, 0.0),
             v_ned_mps: Vector3::new(1.2, 0.0, 0.1),
             tilt_rad: 0.05,
         });

@@ -373,6 +373,7 @@ impl Lander {
         }
         // 2. FSM.
         self.fsm.set_deck_height(self.deck.height_m());
+        self.fsm.set_deck_sigma(self.deck.sigma_at(now_s));
         let fsm_in = FsmInput {
             vehicle: self.vehicle.map(|v| VehicleSnapshot {
                 t_s: v.t_s,

@@ -398,8 +398,11 @@ pub struct FsmParams {
     pub end_track_sink_mps: f64,
     /// Landing -> End on deck contact: held this long, s (0: off).
     pub contact_hold_s: f64,
-    /// ... with the centre of mass at most this high above the deck, m.
+    /// ... with the centre of mass at most this high above the deck, m,
     pub contact_max_height_m: f64,
+    /// ... plus this many standard deviations of the deck height's estimate (up to
+    /// `blind_zone_height_m`), 1.
+    pub contact_height_margin_sigma: f64,
     /// ... and the relative speed to the platform at most this, m/s.
     pub contact_max_speed_mps: f64,
     /// Failsafe: vehicle state older than this, s.
@@ -1262,6 +1265,11 @@ impl Params {
         pos("fsm.end_track_sink_mps", f.end_track_sink_mps, 1.0)?;
         nonneg("fsm.contact_hold_s", f.contact_hold_s, 2.0)?;
         pos("fsm.contact_max_height_m", f.contact_max_height_m, 1.0)?;
+        nonneg(
+            "fsm.contact_height_margin_sigma",
+            f.contact_height_margin_sigma,
+            10.0,
+        )?;
         pos("fsm.contact_max_speed_mps", f.contact_max_speed_mps, 2.0)?;
         pos("fsm.state_stale_timeout_s", f.state_stale_timeout_s, 10.0)?;
         pos(

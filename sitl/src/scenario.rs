@@ -405,13 +405,17 @@ pub struct TelemetryConfig {
     pub baro_offset_min_m: f64,
     /// Vertical random-walk drift, m per square root of a second.
     pub baro_drift_m_per_sqrt_s: f64,
-    /// Vertical position error (Gauss-Markov, on top of the offset and the drift), 1 sigma, m
-    /// (default 0: none).
+    /// Vertical position error on top of the offset and the drift: the leaky integral of a
+    /// Gauss-Markov rate, e' = r − e / `vert_pull_tau_s`; the rate's 1 sigma, m/s (default 0:
+    /// none).
     #[serde(default)]
-    pub vert_error_sigma_m: f64,
-    /// Correlation time of the vertical position error, s (default 1 s; unused at sigma 0).
-    #[serde(default = "TelemetryConfig::d_vert_error_tau")]
-    pub vert_error_tau_s: f64,
+    pub vert_rate_sigma_mps: f64,
+    /// Correlation time of that rate, s (default 1 s; unused at sigma 0).
+    #[serde(default = "TelemetryConfig::d_one")]
+    pub vert_rate_tau_s: f64,
+    /// Pull-back time constant of the vertical error (the GNSS height reference), s (default 1 s).
+    #[serde(default = "TelemetryConfig::d_one")]
+    pub vert_pull_tau_s: f64,
     /// Attitude noise (Gauss-Markov), 1 sigma per body axis, degrees in the file and here.
     pub att_noise_deg: f64,
     /// Correlation time of the attitude noise, s.
@@ -423,8 +427,14 @@ pub struct TelemetryConfig {
 }
 
 impl TelemetryConfig {
-    fn d_vert_error_tau() -> f64 {
+    fn d_one() -> f64 {
         1.0
+    }
+
+    /// The stationary 1 sigma of the vertical error, m: σ_r √(τ_r τ_p² / (τ_r + τ_p)).
+    pub fn vert_error_sigma_m(&self) -> f64 {
+        let (tr, tp) = (self.vert_rate_tau_s, self.vert_pull_tau_s);
+        self.vert_rate_sigma_mps * (tr * tp * tp / (tr + tp)).sqrt()
     }
 }
 
@@ -965,14 +975,20 @@ impl Scenario {
                 C(1.0),
             )?;
             check(
-                "telemetry.vert_error_sigma_m",
-                t.vert_error_sigma_m,
+                "telemetry.vert_rate_sigma_mps",
+                t.vert_rate_sigma_mps,
                 C(0.0),
-                C(5.0),
+                C(2.0),
             )?;
             check(
-                "telemetry.vert_error_tau_s",
-                t.vert_error_tau_s,
+                "telemetry.vert_rate_tau_s",
+                t.vert_rate_tau_s,
+                O(0.0),
+                C(3600.0),
+            )?;
+            check(
+                "telemetry.vert_pull_tau_s",
+                t.vert_pull_tau_s,
                 O(0.0),
                 C(3600.0),
             )?;

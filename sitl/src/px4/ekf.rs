@@ -13,11 +13,15 @@
 //!   started from its stationary distribution;
 //! - vertical (baro) offset: at boot, its magnitude uniform in [`baro_offset_min_m`,
 //!   `baro_offset_max_m`] and its sign random, plus a random walk of
-//!   `baro_drift_m_per_sqrt_s` (metres per square root of a second), plus a Gauss-Markov error
-//!   (sigma `vert_error_sigma_m`, correlation time `vert_error_tau_s`, started from its
-//!   stationary distribution): PX4 SIH's EKF2, whose height refers to the GNSS by default
-//!   (EKF2_HGT_REF), was 0.38 m (1 sigma) off its truth with a correlation time of 6.6 s in a
-//!   100 s follow (ULog, `vehicle_local_position` against `vehicle_local_position_groundtruth`);
+//!   `baro_drift_m_per_sqrt_s` (metres per square root of a second), plus a smooth error e_z,
+//!   the leaky integral of a Gauss-Markov rate r (sigma `vert_rate_sigma_mps`, correlation time
+//!   `vert_rate_tau_s`): e_z' = r − e_z / `vert_pull_tau_s`, started from its stationary
+//!   sigma σ_r √(τ_r τ_p² / (τ_r + τ_p)). PX4 SIH's EKF2, whose height refers to the GNSS by
+//!   default (EKF2_HGT_REF), was 0.38 m (1 sigma) off its truth in a 100 s follow, and its
+//!   error changed smoothly: by 0.011 m in 0.1 s, 0.052 in 0.5 s, 0.095 in 1 s, 0.17 in 2 s,
+//!   0.35 in 5 s (ULog, `vehicle_local_position` against `vehicle_local_position_groundtruth`);
+//!   a first-order Gauss-Markov error of the same sigma would change by 0.20 m in 1 s and jump
+//!   by 3 cm between two 50 Hz samples;
 //! - attitude: a constant bias (roll and pitch uniform in +-`att_bias_max_deg`, yaw in
 //!   +-`yaw_bias_max_deg`) plus Gauss-Markov noise (sigma `att_noise_deg`, `att_noise_tau_s`) per
 //!   body axis, applied as a body-side rotation of the true attitude.
@@ -42,6 +46,7 @@ pub struct EkfErrors {
     bias_xy: Vector2<f64>,
     baro_m: f64,
     vert_m: f64,
+    vert_rate_mps: f64,
     att_noise: Vector3<f64>,
     att_bias: Vector3<f64>,
 }
@@ -59,7 +64,8 @@ impl EkfErrors {
         let mut n = || -> f64 { StandardNormal.sample(&mut rng) };
         let bias_xy = Vector2::new(n(), n()) * cfg.pos_bias_xy_sigma_m;
         let e_v = Vector3::new(n(), n(), n()) * cfg.vel_noise_mps;
-        let vert_m = n() * cfg.vert_error_sigma_m;
+        let vert_m = n() * cfg.vert_error_sigma_m();
+        let vert_rate_mps = n() * cfg.vert_rate_sigma_mps;
         let att_noise = Vector3::new(n(), n(), n()) * cfg.att_noise_deg.to_radians();
         let mut u = |max: f64| -> f64 { rng.random_range(-1.0..=1.0) * max };
         // One draw r in [-1, 1]: offset = sign(r) (min + |r| (max - min)) (= r max for min 0).
@@ -79,6 +85,7 @@ impl EkfErrors {
             bias_xy,
             baro_m,
             vert_m,
+            vert_rate_mps,
             att_noise,
             att_bias,
         }
@@ -115,13 +122,14 @@ impl EkfErrors {
         let n = self.normal();
         self.baro_m += c.baro_drift_m_per_sqrt_s * dt_s.sqrt() * n;
         let n = self.normal();
-        self.vert_m = gm_step(
-            self.vert_m,
-            c.vert_error_sigma_m,
-            c.vert_error_tau_s,
+        self.vert_rate_mps = gm_step(
+            self.vert_rate_mps,
+            c.vert_rate_sigma_mps,
+            c.vert_rate_tau_s,
             dt_s,
             n,
         );
+        self.vert_m += (self.vert_rate_mps - self.vert_m / c.vert_pull_tau_s) * dt_s;
     }
 
     /// The slowly varying position error now (bias, baro and the velocity-driven part; no white
@@ -159,12 +167,13 @@ impl EkfErrors {
 mod tests {
     use super::*;
 
-    fn config(vert_sigma_m: f64, vert_tau_s: f64) -> TelemetryConfig {
+    fn config(rate_sigma_mps: f64, rate_tau_s: f64, pull_tau_s: f64) -> TelemetryConfig {
         let text = format!(
             "pos_noise_m = 0.0\nvel_noise_mps = 0.0\nvel_noise_tau_s = 1.0\n\
              pos_from_vel_tau_s = 1.0\npos_bias_xy_sigma_m = 0.0\npos_bias_xy_tau_s = 1.0\n\
              baro_offset_max_m = 0.0\nbaro_drift_m_per_sqrt_s = 0.0\n\
-             vert_error_sigma_m = {vert_sigma_m}\nvert_error_tau_s = {vert_tau_s}\n\
+             vert_rate_sigma_mps = {rate_sigma_mps}\nvert_rate_tau_s = {rate_tau_s}\n\
+             vert_pull_tau_s = {pull_tau_s}\n\
              att_noise_deg = 0.0\natt_noise_tau_s = 1.0\natt_bias_max_deg = 0.0\n\
              yaw_bias_max_deg = 0.0\n"
         );
@@ -172,36 +181,40 @@ mod tests {
     }
 
     #[test]
-    fn given_a_vertical_error_when_advanced_then_its_sigma_and_correlation_are_the_configs() {
-        // Given sigma 0.38 m and a 6.6 s correlation time (PX4 SIH's EKF2 height), 50 Hz steps
-        let (sigma, tau, dt) = (0.38, 6.6, 0.02);
-        let mut e = EkfErrors::new(&config(sigma, tau), 7);
-        // When 4000 s are advanced
-        let zs: Vec<f64> = (0..200_000)
+    fn given_a_vertical_error_when_advanced_then_its_sigma_and_smoothness_are_px4_sihs() {
+        // Given the shipped scenarios' vertical error (rate 0.1 m/s for 5 s, pull-back 5.5 s:
+        // a stationary sigma of 0.38 m), 50 Hz steps
+        let cfg = config(0.1, 5.0, 5.5);
+        assert!((cfg.vert_error_sigma_m() - 0.38).abs() < 0.005);
+        let dt = 0.02;
+        let mut e = EkfErrors::new(&cfg, 7);
+        // When 8000 s are advanced
+        let zs: Vec<f64> = (0..400_000)
             .map(|_| {
                 e.advance(dt);
                 e.position_error_m().z
             })
             .collect();
-        // Then its standard deviation is sigma (tolerance 10 %: 600 correlation times give
-        // about 4 % sampling error, 1 sigma) and the lag-tau autocorrelation is 1/e (+-0.1)
+        // Then its standard deviation is 0.38 m (tolerance 15 %: 800 correlation times of a
+        // second-order process give about 5 % sampling error, 1 sigma)
         let n = zs.len() as f64;
         let mean = zs.iter().sum::<f64>() / n;
-        let var = zs.iter().map(|z| (z - mean).powi(2)).sum::<f64>() / n;
-        assert!(
-            (var.sqrt() / sigma - 1.0).abs() < 0.1,
-            "sigma {}",
-            var.sqrt()
-        );
-        let lag = (tau / dt).round() as usize;
-        let cov = zs
-            .iter()
-            .zip(&zs[lag..])
-            .map(|(a, b)| (a - mean) * (b - mean))
-            .sum::<f64>()
-            / (n - lag as f64);
-        let rho = cov / var;
-        assert!((rho - (-1.0f64).exp()).abs() < 0.1, "autocorrelation {rho}");
+        let sd = (zs.iter().map(|z| (z - mean).powi(2)).sum::<f64>() / n).sqrt();
+        assert!((sd / 0.38 - 1.0).abs() < 0.15, "sigma {sd}");
+        // and it changes as PX4 SIH's EKF2 height error did, 0.095 m in 1 s and 0.35 m in 5 s
+        // (tolerance 30 %: one 100 s flight measured them), and smoothly: no more than its
+        // 0.011 m in 0.1 s (which holds the ULog's sampling jitter too)
+        let change = |lag_s: f64| {
+            let k = (lag_s / dt).round() as usize;
+            let d: Vec<f64> = zs.iter().zip(&zs[k..]).map(|(a, b)| b - a).collect();
+            (d.iter().map(|x| x * x).sum::<f64>() / d.len() as f64).sqrt()
+        };
+        for (lag_s, sih_m) in [(1.0, 0.095), (5.0, 0.35)] {
+            let c = change(lag_s);
+            assert!((c / sih_m - 1.0).abs() < 0.3, "change over {lag_s} s: {c}");
+        }
+        let c = change(0.1);
+        assert!(c <= 0.011, "change over 0.1 s: {c}");
         // and the horizontal axes stay exact (no horizontal error configured)
         assert_eq!(e.position_error_m().x, 0.0);
     }
