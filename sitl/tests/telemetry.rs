@@ -66,9 +66,11 @@ fn rms(v: impl Iterator<Item = f64> + Clone) -> f64 {
 
 /// Given the moving scenario's [telemetry] errors, when its stepper runs 60 s, then the streamed
 /// position is off the truth by a few cm to a few dm horizontally (a bias plus noise), the
-/// vertical error is within the baro offset and drift (< 0.5 m), the velocity error is a few
-/// cm/s and smooth (consecutive messages' errors correlate), the attitude error is a few tenths
-/// of a degree, and the camera's frames carry the exact truth.
+/// vertical error is within the baro offset, its drift and 3 sigma of the smooth error
+/// (0.3 + 3 x 0.38 m, PX4 SIH's EKF2 height) and not zero, the velocity error is a few cm/s
+/// and smooth (consecutive messages' errors correlate), the attitude error is under 3 deg (a
+/// bias up to 2 deg and 0.8 deg of noise, as PX4 SIH's), and the camera's frames carry the
+/// exact truth.
 #[test]
 fn telemetry_is_an_ekf_like_estimate_and_the_camera_sees_the_truth() {
     let (s, cam_err) = run(11, 60.0);
@@ -76,7 +78,7 @@ fn telemetry_is_an_ekf_like_estimate_and_the_camera_sees_the_truth() {
     let horiz = rms(s.iter().map(|x| x.p_err.xy().norm()));
     assert!(horiz > 0.02 && horiz < 0.4, "horizontal rms {horiz}");
     let max_z = s.iter().map(|x| x.p_err.z.abs()).fold(0.0, f64::max);
-    assert!(max_z < 0.5, "vertical {max_z}");
+    assert!(max_z > 0.01 && max_z < 0.3 + 3.0 * 0.38, "vertical {max_z}");
     let ve = rms(s.iter().map(|x| x.v_err.x));
     assert!(ve > 0.02 && ve < 0.07, "velocity rms {ve}");
     // Lag-one correlation of the north velocity error.
@@ -85,7 +87,7 @@ fn telemetry_is_an_ekf_like_estimate_and_the_camera_sees_the_truth() {
     let den: f64 = pairs.iter().map(|(a, _)| a * a).sum();
     assert!(num / den > 0.8, "velocity error correlation {}", num / den);
     let att = rms(s.iter().map(|x| x.att_err_rad)).to_degrees();
-    assert!(att > 0.1 && att < 1.5, "attitude rms {att} deg");
+    assert!(att > 0.1 && att < 3.0, "attitude rms {att} deg");
     assert!(cam_err < 1e-9, "the camera saw {cam_err} off the truth");
 }
 

@@ -268,6 +268,13 @@ fn a_half_metre_baro_offset_does_not_move_the_touchdown() {
         .expect("the moving scenario has EKF-like telemetry");
     telemetry.baro_offset_min_m = 0.5;
     telemetry.baro_offset_max_m = 0.5;
+    // The offset alone: the smooth vertical error (PX4 SIH's EKF2 height, 0.1 m a second) moves
+    // the frame within the camera's blind second by the deck, which the deck-contact window
+    // and the campaign's figures answer for, not this test.
+    telemetry.vert_rate_sigma_mps = 0.0;
+    // Nor the attitude bias (up to 2 deg, as PX4 SIH's): it tilts every tag pose's height by
+    // range x bias, 7 cm at 2 m, an error of its own.
+    telemetry.att_bias_max_deg = 0.0;
     opts.trace = true;
     let mut pipe = VisionPipeline::new(&opts.params).expect("pipeline");
     let (mut signs, mut ends) = ([0usize; 2], 0);
