@@ -677,6 +677,11 @@ pub struct VisionParams {
     /// Covariance model: attitude uncertainty of the vehicle pose (file key `attitude_sigma_deg`).
     #[serde(rename = "attitude_sigma_deg", deserialize_with = "deg_to_rad")]
     pub attitude_sigma_rad: f64,
+    /// Covariance model: the autopilot's heading uncertainty, the slowly varying error of its yaw
+    /// against true north (EKF2's yaw, magnetometer or GNSS aligned), 1 sigma, in place of
+    /// `attitude_sigma_deg` in the platform heading's variance (file key `heading_sigma_deg`).
+    #[serde(rename = "heading_sigma_deg", deserialize_with = "deg_to_rad")]
+    pub heading_sigma_rad: f64,
     /// Covariance model: the autopilot's vehicle position noise per sample, 1 sigma per axis, m.
     pub vehicle_pos_sigma_m: f64,
     /// Vehicle poses kept to interpolate the pose at a frame's exposure time.
@@ -1643,6 +1648,11 @@ impl Params {
             "vision.attitude_sigma_deg",
             v.attitude_sigma_rad.to_degrees(),
             30.0,
+        )?;
+        nonneg(
+            "vision.heading_sigma_deg",
+            v.heading_sigma_rad.to_degrees(),
+            45.0,
         )?;
         nonneg("vision.vehicle_pos_sigma_m", v.vehicle_pos_sigma_m, 5.0)?;
         if !(2..=100_000).contains(&v.pose_history_len) {

@@ -1191,6 +1191,73 @@ mod tests {
         e.state.p_ne_m - (truth.p_ne_m + offset)
     }
 
+    /// A truck at 5 m/s, straight north, seen by vision at 30 Hz for 6 s (positions with 2 cm
+    /// of noise, headings `heading_bias_rad` off: the autopilot's yaw error, which turns the
+    /// tag's measured heading but not the track of its positions) and by GPS at 2 Hz, then 1 s
+    /// blind: the estimate's cross-track error at the end, m.
+    fn blind_truck(p: &EkfParams, seed: u64, heading_bias_rad: f64, sigma_h_rad: f64) -> f64 {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let n = Normal::new(0.0, 1.0).unwrap();
+        let mut ekf = PlatformEkf::new(p).unwrap();
+        let mut truth = PlatformState {
+            p_ne_m: Vector2::new(-10.0, 0.0),
+            speed_mps: 5.0,
+            heading_rad: 0.0,
+            yaw_rate_radps: 0.0,
+        };
+        let (dt, sigma_v) = (1.0 / 30.0, 0.02);
+        for k in 0..210 {
+            let t = k as f64 * dt;
+            if k % 15 == 0 {
+                ekf.update(t, &gps(t, &truth, &mut rng, p));
+            }
+            if k < 180 {
+                let noise = Vector2::new(n.sample(&mut rng), n.sample(&mut rng)) * sigma_v;
+                let m = PlatformMeasurement {
+                    t_s: t,
+                    source: MeasurementSource::Vision,
+                    p_ne_m: truth.p_ne_m + noise,
+                    heading_rad: Some(
+                        truth.heading_rad + heading_bias_rad + n.sample(&mut rng) * 0.005,
+                    ),
+                    cov_p_m2: Matrix2::identity() * sigma_v.powi(2),
+                    var_heading_rad2: sigma_h_rad.powi(2),
+                    p_d_m: None,
+                    var_d_m2: 0.0,
+                };
+                ekf.update(t, &m);
+            }
+            truth = truth.predict(dt);
+        }
+        let e = ekf.estimate_at(210.0 * dt).unwrap();
+        (e.state.p_ne_m - truth.p_ne_m).y
+    }
+
+    #[test]
+    fn given_a_yaw_biased_tag_heading_when_its_sigma_covers_the_bias_then_the_track_sets_the_course(
+    ) {
+        // Given a 1.5 deg error of the autopilot's yaw in every tag heading, on a 5 m/s truck
+        let p = params();
+        let bias = 1.5f64.to_radians();
+        let mean_abs = |sigma_deg: f64| {
+            (0..50)
+                .map(|s| blind_truck(&p, s, bias, sigma_deg.to_radians()).abs())
+                .sum::<f64>()
+                / 50.0
+        };
+        // When the filter takes the headings as 0.5 deg noise (independent per frame) or with
+        // the 3 deg of vision.heading_sigma_deg
+        let (tight, wide) = (mean_abs(0.5), mean_abs(3.0));
+        eprintln!("cross-track error after 1 s blind: {tight:.3} m (0.5 deg), {wide:.3} m (3 deg)");
+        // Then the tight filter drives along the biased heading (5 m/s x sin 1.5 deg: 0.13 m
+        // after 1 s blind, more with the yaw rate the bias's changes spin up; measured 0.26 m),
+        // the wide one mostly along the positions' track (measured 0.085 m: the per-frame
+        // headings still pull the course by about a degree; a bias state would remove that)
+        assert!(tight > 0.13, "tight: {tight} m");
+        assert!(wide < 0.12, "wide: {wide} m");
+        assert!(wide < 0.5 * tight, "{wide} vs {tight} m");
+    }
+
     #[test]
     fn given_gps_alone_then_the_offset_state_leaves_the_papers_filter_unchanged() {
         // Given fixes of a turning platform and no vision (following on GPS, `--camera none`)

@@ -76,7 +76,11 @@
 //! ∝ σ d² / (f s), s the tag size) through J. Position: NE block of `R_ned_cam Σ_t R_ned_camᵀ`
 //! plus `σ_att² d² I` (vehicle attitude uncertainty `vision.attitude_sigma_deg`) plus `σ_veh² I`
 //! (the autopilot's position noise `vision.vehicle_pos_sigma_m`); heading:
-//! `gᵀ Σ_r g + σ_att²` with g = ∂heading/∂rvec.
+//! `gᵀ Σ_r g + σ_yaw²` with g = ∂heading/∂rvec and σ_yaw the autopilot's heading uncertainty
+//! (`vision.heading_sigma_deg`): the tag's heading is measured against the vehicle's yaw, whose
+//! error against true north is slow (a bias, not noise), so the filter must not average it away;
+//! with a wide σ_yaw the platform's course comes from the track of its measured positions,
+//! which that bias does not turn.
 //!
 //! # Linking Debian's libapriltag 3.3
 //! The `apriltag` crate (apriltag-sys 0.3) finds Debian's library through pkg-config, which

@@ -724,6 +724,7 @@ impl VisionPipeline {
             &r_ned_cam,
             status.range_m,
             v.attitude_sigma_rad,
+            v.heading_sigma_rad,
             v.vehicle_pos_sigma_m,
         );
         let m = PlatformMeasurement {
@@ -793,8 +794,8 @@ fn heading_of(r_ned_platform: &Rotation3<f64>) -> f64 {
 
 /// The measurement covariance (see the module documentation of [`crate::vision`]):
 /// PnP part `R Σt Rᵀ` (NE block) and `gᵀ Σr g` for the heading (g = ∂heading/∂rvec by central
-/// differences), plus the vehicle attitude uncertainty: `σatt² d² I` on the position and
-/// `σatt²` on the heading, and the vehicle position noise `σveh² I` (the measurement is the
+/// differences), plus the vehicle attitude uncertainty `σatt² d² I` on the position, the
+/// autopilot's heading uncertainty `σyaw²` on the heading, and the vehicle position noise `σveh² I` (the measurement is the
 /// autopilot's vehicle position plus the tag's offset, so the position's sample noise is in it);
 /// the down coordinate's variance is `(R Σt Rᵀ)_zz + σatt² d² + σveh²`.
 fn measurement_covariance(
@@ -803,6 +804,7 @@ fn measurement_covariance(
     r_ned_cam: &Rotation3<f64>,
     range_m: f64,
     attitude_sigma_rad: f64,
+    heading_sigma_rad: f64,
     vehicle_pos_sigma_m: f64,
 ) -> (Matrix2<f64>, f64, f64) {
     let r = r_ned_cam.matrix();
@@ -821,7 +823,7 @@ fn measurement_covariance(
         g[k] = wrap_pi(h(pose.rvec + d) - h(pose.rvec - d)) / (2.0 * eps);
     }
     let cov_r: Matrix3<f64> = cov6.fixed_view::<3, 3>(0, 0).into_owned();
-    let var_h = (g.transpose() * cov_r * g)[(0, 0)] + att2;
+    let var_h = (g.transpose() * cov_r * g)[(0, 0)] + heading_sigma_rad * heading_sigma_rad;
     // Symmetrise against round-off.
     let cov_p = (cov_p + cov_p.transpose()) * 0.5;
     let var_d = cov_ned[(2, 2)] + att2 * range_m * range_m + veh2;
@@ -888,5 +890,31 @@ mod tests {
         assert!((m.cov_p_m2 - m1.cov_p_m2).norm() < 1e-18);
         assert!((m.var_heading_rad2 - m1.var_heading_rad2).abs() < 1e-18);
         assert!((f.heading_rad - 0.3).abs() < 1e-15);
+    }
+
+    #[test]
+    fn given_a_heading_sigma_when_the_covariance_is_formed_then_it_alone_adds_to_the_heading() {
+        // Given a PnP covariance, a pose 2 m away and a camera looking north
+        let cov6 = nalgebra::Matrix6::<f64>::identity() * 1e-6;
+        let pose = CameraPose {
+            rvec: Vector3::new(0.1, -0.2, 0.05),
+            t_cam_platform_m: Vector3::new(0.0, 0.0, 2.0),
+            reproj_rms_px: 0.3,
+        };
+        let r = Rotation3::identity();
+        let att = 0.5f64.to_radians();
+        // When formed with no heading uncertainty and with 3 deg of it
+        let (p0, h0, d0) = measurement_covariance(&cov6, &pose, &r, 2.0, att, 0.0, 0.04);
+        let yaw = 3f64.to_radians();
+        let (p3, h3, d3) = measurement_covariance(&cov6, &pose, &r, 2.0, att, yaw, 0.04);
+        // Then the heading variance grows by exactly sigma_yaw^2 (not by the attitude's), and the
+        // position and down variances do not change
+        assert!((h3 - h0 - yaw * yaw).abs() < 1e-12, "{h0} {h3}");
+        assert!(h0 > 0.0 && h0 < 1e-4, "PnP part only: {h0}");
+        assert!((p3 - p0).norm() < 1e-15);
+        assert_eq!(d0, d3);
+        // And the attitude still widens the position by sigma_att^2 d^2 (+ the vehicle's noise)
+        let (pz, _, _) = measurement_covariance(&cov6, &pose, &r, 2.0, 0.0, yaw, 0.04);
+        assert!(((p0 - pz)[(0, 0)] - att * att * 4.0).abs() < 1e-12);
     }
 }
