@@ -5,9 +5,9 @@
 //!
 //! These tests check the networked shells, the links and the mission against the simulator's
 //! PX4 emulation (telemetry errors, battery sag, hover-thrust mismatch and all): the flights
-//! that must land fly the bundled scenario with its aerodynamics the app's model handles only in
-//! part switched off (rotor drag, ground effect: [`e2e_scenario`]). The landing rate on the
-//! full world is the campaign's figure (README, `dynland campaign`), not these tests'.
+//! that must land fly the bundled scenario as shipped ([`e2e_scenario`]), rotor drag and ground
+//! effect included. The landing rate is the campaign's figure (README, `dynland campaign`), not
+//! these tests': a flight that must land tries up to three seeds.
 //!
 //! The flights are real time; they run one at a time (a process-wide lock), so the whole file
 //! takes about two minutes on the 2-core machine. Run: `cargo test --release --test e2e`.
@@ -79,24 +79,16 @@ fn tmp_dir(name: &str) -> PathBuf {
     d
 }
 
-/// The bundled scenario `name` with rotor drag and ground effect off (see the module
-/// documentation), written once per test process; its path.
+/// The bundled scenario `name`, as shipped. (Until session 14 these flights switched rotor drag
+/// and ground effect off; since the app models rotor drag, k-hat 0.3 +- 0.2 1/s, a world without
+/// it is outside the controller's bound: on the static scenario without them the networked demo
+/// hit the plate on seeds 0, 1 and 2, and the in-process campaign landed 17 of seeds 0..20.)
 fn e2e_scenario(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("dynland-e2e-{}-scenarios", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("scenario dir");
-    let p = dir.join(format!("{name}.toml"));
-    let text = std::fs::read_to_string(root().join(format!("params/scenarios/{name}.toml")))
-        .expect("scenario file");
-    let mut sc: toml::Value = toml::from_str(&text).expect("scenario toml");
-    let quad = sc["quad"].as_table_mut().expect("[quad]");
-    quad.insert("rotor_drag_per_s".into(), toml::Value::Float(0.0));
-    quad.insert("ground_effect_max_gain".into(), toml::Value::Float(1.0));
-    std::fs::write(&p, toml::to_string(&sc).expect("toml")).expect("write scenario");
-    p
+    root().join(format!("params/scenarios/{name}.toml"))
 }
 
 /// Seeds a flight that must land is tried on, in order, until one lands: on the simulated
-/// world the app lands about 3 of 4 moving seeds (`dynland campaign` on [`e2e_scenario`]),
+/// world the app lands 94 of 100 moving seeds (`dynland campaign`, README),
 /// so one seed alone would make the suite fail for a miss the campaign counts; three misses in
 /// a row fail the test (and name the outcomes).
 const LANDING_SEEDS: [u64; 3] = [0, 1, 2];
