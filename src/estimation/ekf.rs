@@ -1151,20 +1151,28 @@ mod tests {
         );
     }
 
-    /// A platform turning at 4 deg/s, seen by vision in the autopilot's frame (offset from the
-    /// GPS frame by `offset`) at 30 Hz with GPS at 2 Hz for 6 s, then by GPS alone for 1 s (the
-    /// camera blind by the deck): the error of the estimate against the truth in the
-    /// autopilot's frame at the end (north, east), m.
-    fn blind_by_the_deck(p: &EkfParams, seed: u64, offset: Vector2<f64>) -> Vector2<f64> {
+    /// The tag headings of [`blind_run`]: constant error, per-frame noise (1 sigma) and the
+    /// variance the filter is told, rad / rad².
+    struct TagHeading {
+        bias_rad: f64,
+        noise_rad: f64,
+        var_rad2: f64,
+    }
+
+    /// `truth` seen by vision in the autopilot's frame (offset from the GPS frame by `offset`)
+    /// at 30 Hz with GPS at 2 Hz for 6 s, then by GPS alone for 1 s (the camera blind by the
+    /// deck): the error of the estimate against the truth in the autopilot's frame at the end
+    /// (north, east), m.
+    fn blind_run(
+        p: &EkfParams,
+        seed: u64,
+        mut truth: PlatformState,
+        offset: Vector2<f64>,
+        h: &TagHeading,
+    ) -> Vector2<f64> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let n = Normal::new(0.0, 1.0).unwrap();
         let mut ekf = PlatformEkf::new(p).unwrap();
-        let mut truth = PlatformState {
-            p_ne_m: Vector2::new(-3.9, -0.1),
-            speed_mps: 1.0,
-            heading_rad: 0.0,
-            yaw_rate_radps: 4f64.to_radians(),
-        };
         let (dt, sigma_v) = (1.0 / 30.0, 0.02);
         for k in 0..210 {
             let t = k as f64 * dt;
@@ -1177,9 +1185,11 @@ mod tests {
                     t_s: t,
                     source: MeasurementSource::Vision,
                     p_ne_m: truth.p_ne_m + offset + noise,
-                    heading_rad: Some(truth.heading_rad + n.sample(&mut rng) * 0.01),
+                    heading_rad: Some(
+                        truth.heading_rad + h.bias_rad + n.sample(&mut rng) * h.noise_rad,
+                    ),
                     cov_p_m2: Matrix2::identity() * sigma_v.powi(2),
-                    var_heading_rad2: 1e-4,
+                    var_heading_rad2: h.var_rad2,
                     p_d_m: None,
                     var_d_m2: 0.0,
                 };
@@ -1191,46 +1201,38 @@ mod tests {
         e.state.p_ne_m - (truth.p_ne_m + offset)
     }
 
-    /// A truck at 5 m/s, straight north, seen by vision at 30 Hz for 6 s (positions with 2 cm
-    /// of noise, headings `heading_bias_rad` off: the autopilot's yaw error, which turns the
-    /// tag's measured heading but not the track of its positions) and by GPS at 2 Hz, then 1 s
-    /// blind: the estimate's cross-track error at the end, m.
+    /// [`blind_run`] of a platform turning at 4 deg/s with unbiased tag headings.
+    fn blind_by_the_deck(p: &EkfParams, seed: u64, offset: Vector2<f64>) -> Vector2<f64> {
+        let truth = PlatformState {
+            p_ne_m: Vector2::new(-3.9, -0.1),
+            speed_mps: 1.0,
+            heading_rad: 0.0,
+            yaw_rate_radps: 4f64.to_radians(),
+        };
+        let h = TagHeading {
+            bias_rad: 0.0,
+            noise_rad: 0.01,
+            var_rad2: 1e-4,
+        };
+        blind_run(p, seed, truth, offset, &h)
+    }
+
+    /// [`blind_run`] of a truck at 5 m/s, straight north, whose tag headings are
+    /// `heading_bias_rad` off (the autopilot's yaw error, which turns the tag's measured heading
+    /// but not the track of its positions): the cross-track error at the end, m.
     fn blind_truck(p: &EkfParams, seed: u64, heading_bias_rad: f64, sigma_h_rad: f64) -> f64 {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let n = Normal::new(0.0, 1.0).unwrap();
-        let mut ekf = PlatformEkf::new(p).unwrap();
-        let mut truth = PlatformState {
+        let truth = PlatformState {
             p_ne_m: Vector2::new(-10.0, 0.0),
             speed_mps: 5.0,
             heading_rad: 0.0,
             yaw_rate_radps: 0.0,
         };
-        let (dt, sigma_v) = (1.0 / 30.0, 0.02);
-        for k in 0..210 {
-            let t = k as f64 * dt;
-            if k % 15 == 0 {
-                ekf.update(t, &gps(t, &truth, &mut rng, p));
-            }
-            if k < 180 {
-                let noise = Vector2::new(n.sample(&mut rng), n.sample(&mut rng)) * sigma_v;
-                let m = PlatformMeasurement {
-                    t_s: t,
-                    source: MeasurementSource::Vision,
-                    p_ne_m: truth.p_ne_m + noise,
-                    heading_rad: Some(
-                        truth.heading_rad + heading_bias_rad + n.sample(&mut rng) * 0.005,
-                    ),
-                    cov_p_m2: Matrix2::identity() * sigma_v.powi(2),
-                    var_heading_rad2: sigma_h_rad.powi(2),
-                    p_d_m: None,
-                    var_d_m2: 0.0,
-                };
-                ekf.update(t, &m);
-            }
-            truth = truth.predict(dt);
-        }
-        let e = ekf.estimate_at(210.0 * dt).unwrap();
-        (e.state.p_ne_m - truth.p_ne_m).y
+        let h = TagHeading {
+            bias_rad: heading_bias_rad,
+            noise_rad: 0.005,
+            var_rad2: sigma_h_rad.powi(2),
+        };
+        blind_run(p, seed, truth, Vector2::zeros(), &h).y
     }
 
     #[test]
