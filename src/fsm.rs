@@ -505,8 +505,11 @@ impl Fsm {
                 let v_rel = v.v_ned_mps - Vector3::new(v_pf.x, v_pf.y, 0.0);
                 let rel_speed_mps = v_rel.norm();
                 // Set down on the deck by the wind before the End test passed (outside the safe
-                // box, say): at rest relative to it, low, within the deck. A controller that
-                // keeps flying against the deck bounces off or tips the frame over.
+                // box, say): at rest relative to it, low, level, within the deck. A controller
+                // that keeps flying against the deck bounces off or tips the frame over. Level:
+                // a frame held still low over the deck by its tilt against the blower wind (at
+                // the deck guard's height, say) is flying, and cutting it there drops it behind
+                // the deck (moving tuning seeds 200..400: 6 of 10 losses).
                 // "Low" is as far as the deck height is known: since the tags were last seen
                 // the autopilot's height drifts (PX4 SIH's EKF2: 0.1 m in a second), so the
                 // window widens by `contact_height_margin_sigma` of the deck height's sigma, up
@@ -517,6 +520,7 @@ impl Fsm {
                 let resting = self.p.contact_hold_s > 0.0
                     && height_m <= contact_window_m
                     && rel_speed_mps <= self.p.contact_max_speed_mps
+                    && v.tilt_rad <= self.p.contact_max_tilt_rad
                     && horizontal_m <= self.half_deck_m;
                 if resting {
                     let since = *self.contact_since_s.get_or_insert(now_s);
@@ -819,6 +823,42 @@ mod tests {
             .transition
             .unwrap();
         assert_eq!((tr.from, tr.to), (FlightState::Landing, FlightState::End));
+        assert!(matches!(tr.reason, TransitionReason::DeckContact { .. }));
+    }
+
+    #[test]
+    fn given_a_frame_held_still_low_by_its_tilt_when_held_then_no_deck_contact() {
+        // Given deck-contact detection on (0.15 s) and a vehicle in Landing, at rest relative
+        // to the platform 0.1 m above the deck on the touchdown point (in the contact window)
+        let mut p = params();
+        p.fsm.contact_hold_s = 0.15;
+        let run = |tilt_deg: f64| {
+            let (mut f, t) = landing_with(&p);
+            let target = f.touchdown_point_ned_m(&platform(t).state);
+            let mut end = None;
+            for k in 0..40 {
+                let tk = t + 0.01 * f64::from(k);
+                let mut i = hovering(tk, 0.0);
+                i.last_detection_s = Some(tk);
+                i.vehicle = Some(VehicleSnapshot {
+                    t_s: tk,
+                    // 0.1 m behind the touchdown point: outside the End test's safe box
+                    p_ned_m: Vector3::new(
+                        target.x - 0.14,
+                        target.y,
+                        -(p.platform.deck_height_m + 0.1),
+                    ),
+                    v_ned_mps: Vector3::new(1.0, 0.0, 0.0),
+                    tilt_rad: tilt_deg.to_radians(),
+                });
+                end = end.or(f.update(tk, &i).transition);
+            }
+            end
+        };
+        // When it is tilted 15 deg (leaning on the blower wind: flying): no End
+        assert!(run(15.0).is_none());
+        // When it is level (within the autopilot's 2 deg attitude error): deck contact, End
+        let tr = run(2.0).expect("End");
         assert!(matches!(tr.reason, TransitionReason::DeckContact { .. }));
     }
 

@@ -405,6 +405,10 @@ pub struct FsmParams {
     pub contact_height_margin_sigma: f64,
     /// ... and the relative speed to the platform at most this, m/s.
     pub contact_max_speed_mps: f64,
+    /// ... and level within this tilt (file key `contact_max_tilt_deg`): four feet on a level
+    /// deck hold the frame level; one held at rest low in the wind by its tilt is flying.
+    #[serde(rename = "contact_max_tilt_deg", deserialize_with = "deg_to_rad")]
+    pub contact_max_tilt_rad: f64,
     /// Failsafe: vehicle state older than this, s.
     pub state_stale_timeout_s: f64,
     /// Failsafe: no platform measurement (GPS or vision) for this long, s.
@@ -1276,6 +1280,13 @@ impl Params {
             10.0,
         )?;
         pos("fsm.contact_max_speed_mps", f.contact_max_speed_mps, 2.0)?;
+        check_range(
+            "fsm.contact_max_tilt_deg",
+            f.contact_max_tilt_rad.to_degrees(),
+            1.0,
+            45.0,
+            false,
+        )?;
         pos("fsm.state_stale_timeout_s", f.state_stale_timeout_s, 10.0)?;
         pos(
             "fsm.platform_stale_timeout_s",
