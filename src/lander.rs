@@ -34,6 +34,9 @@ use nalgebra::{UnitQuaternion, Vector3};
 const YAW_NEAR_M: f64 = 1.0;
 /// Most measurements kept per tick for the log.
 const OUTCOMES_CAPACITY: usize = 64;
+/// A replan takes the guards' change of the reference only if it is at most this old, s (a few
+/// ticks of the 50 Hz loop; older, the plan itself).
+const GUARD_OFFSET_MAX_AGE_S: f64 = 0.1;
 
 /// The vehicle state from the autopilot.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -154,6 +157,9 @@ pub struct Lander {
     /// End: when it began, and the vehicle's platform-frame position then (x, y, m) and NED
     /// height (z, m), held while the controller sinks onto the deck (`fsm.end_track_s`).
     end_anchor: Option<EndAnchor>,
+    /// Search and Landing: what the plate and deck guards changed of the plan's reference at the
+    /// last tick (flown − planned), and its time, s: a replan starts from the reference flown.
+    guard_offset: Option<(f64, Reference)>,
 }
 
 /// Where End began: the touchdown the controller holds while it sinks onto the deck.
@@ -193,6 +199,7 @@ impl Lander {
             last_received_s: None,
             deck_box: DeckBox::new(params),
             end_anchor: None,
+            guard_offset: None,
         })
     }
 
@@ -214,6 +221,8 @@ impl Lander {
         self.first_detection_s = None;
         self.hover_since_s = None;
         self.descending = false;
+        self.end_anchor = None;
+        self.guard_offset = None;
     }
 
     /// The EKF (for status and logs).
@@ -454,38 +463,46 @@ impl Lander {
                 let clearance_m = self.params.planner.plate_clearance_m;
                 let brake_mps2 = self.params.planner.a_max_mps2;
                 let lag_s = self.params.control.attitude_lag_s;
-                self.planner
+                let raw = self
+                    .planner
                     .trajectory()
                     .and_then(|t| t.sample(now_s))
                     .map(|s| Reference {
                         p_ned_m: s.p_ned_m,
                         v_ned_mps: s.v_ned_mps,
                         a_ned_mps2: s.a_ned_mps2,
-                    })
-                    .map(|r| match (fsm_out.state, platform.as_ref()) {
-                        (FlightState::Landing, Some(pf)) => {
-                            let r = plate_guard(
-                                r,
-                                &v.p_ned_m,
-                                &pf.state,
-                                clearance_m,
-                                brake_mps2,
-                                lag_s,
-                            );
-                            if deck_clear == Some(true) {
-                                r
-                            } else {
-                                guard.hold(r, &v, &pf.state)
-                            }
+                    });
+                let flown = raw.map(|r| match (fsm_out.state, platform.as_ref()) {
+                    (FlightState::Landing, Some(pf)) => {
+                        let r =
+                            plate_guard(r, &v.p_ned_m, &pf.state, clearance_m, brake_mps2, lag_s);
+                        if deck_clear == Some(true) {
+                            r
+                        } else {
+                            guard.hold(r, &v, &pf.state)
                         }
-                        _ => r,
-                    })
-                    .or_else(|| Some(Self::hold(&v)))
+                    }
+                    _ => r,
+                });
+                self.guard_offset = raw.zip(flown).map(|(r, f)| {
+                    (
+                        now_s,
+                        Reference {
+                            p_ned_m: f.p_ned_m - r.p_ned_m,
+                            v_ned_mps: f.v_ned_mps - r.v_ned_mps,
+                            a_ned_mps2: f.a_ned_mps2 - r.a_ned_mps2,
+                        },
+                    )
+                });
+                flown.or_else(|| Some(Self::hold(&v)))
             }
         };
         let Some(reference) = reference else {
             return out;
         };
+        if !matches!(fsm_out.state, FlightState::Search | FlightState::Landing) {
+            self.guard_offset = None;
+        }
         // Clear of the start point (the same height as the vertical estimate's): turning to face
         // the platform while the feet are on the ground asks the autopilot for a yaw the ground
         // holds back; real PX4 then winds its yaw rate integrator up and its allocator trades
@@ -503,10 +520,10 @@ impl Lander {
             // Only where the feet may meet the deck: a guarded vehicle is held above it and
             // needs its full tilt against the wind.
             (FlightState::Landing, Some(pf)) if deck_clear == Some(true) => {
-                self.touchdown_tilt_limit(&v, pf)
+                self.touchdown_tilt_limit(now_s, &v, pf)
             }
             (FlightState::End, Some(pf)) => Some(
-                self.touchdown_tilt_limit(&v, pf)
+                self.touchdown_tilt_limit(now_s, &v, pf)
                     .unwrap_or(self.params.control.touchdown_max_tilt_rad),
             ),
             _ => None,
@@ -620,13 +637,21 @@ impl Lander {
         (touchdown.p_ned_m.xy() - v.p_ned_m.xy()).norm()
     }
 
-    fn touchdown_tilt_limit(&self, v: &VehicleState, pf: &PlatformEstimate) -> Option<f64> {
+    /// The touchdown zone's tilt limit at `now_s`, on the height above the deck as low as the
+    /// deck height's uncertainty allows (`control.touchdown_zone_margin_sigma` of its sigma).
+    fn touchdown_tilt_limit(
+        &self,
+        now_s: f64,
+        v: &VehicleState,
+        pf: &PlatformEstimate,
+    ) -> Option<f64> {
         let height_m = -v.p_ned_m.z - self.deck.height_m();
         let d_m = self.touchdown_distance_m(v, pf);
         touchdown_zone_tilt_limit(
             &self.params.control,
             self.params.vehicle.max_tilt_rad,
             height_m,
+            self.deck.sigma_at(now_s),
             d_m,
         )
     }
@@ -696,16 +721,32 @@ impl Lander {
         v: &VehicleState,
         pf: &PlatformEstimate,
     ) -> ReplanEvent {
-        // x0: the plan's own state when the vehicle tracks it (continuous reference), else the
-        // measured state with the plan's acceleration (or zero).
+        // x0: the reference flown when the vehicle tracks it (continuous reference), else the
+        // measured state with zero acceleration. The reference flown is the plan's with the
+        // plate and deck guards' change of the last tick: the plan of a guarded descent is
+        // already at the deck while the vehicle is held above it, and a plan begun there (a
+        // Search after the tags were lost by the deck) would take it down to the deck wherever
+        // it is.
         let (pos_m, vel_mps) = (
             self.params.planner.replan_continuity_pos_m,
             self.params.planner.replan_continuity_vel_mps,
         );
+        let offset = self
+            .guard_offset
+            .filter(|(t_s, _)| (0.0..=GUARD_OFFSET_MAX_AGE_S).contains(&(now_s - t_s)))
+            .map(|(_, d)| d);
         let from_plan = self
             .planner
             .trajectory()
             .and_then(|t| t.sample(now_s))
+            .map(|mut s| {
+                if let Some(d) = offset {
+                    s.p_ned_m += d.p_ned_m;
+                    s.v_ned_mps += d.v_ned_mps;
+                    s.a_ned_mps2 += d.a_ned_mps2;
+                }
+                s
+            })
             .filter(|s| {
                 (s.p_ned_m - v.p_ned_m).norm() < pos_m
                     && (s.v_ned_mps - v.v_ned_mps).norm() < vel_mps
@@ -869,14 +910,19 @@ impl DeckGuard {
     }
 }
 
-/// The touchdown zone's tilt limit at `height_m` of the centre of mass above the deck and `d_m`
-/// horizontally from the touchdown point (see `Lander::touchdown_tilt_limit`); `None` outside.
+/// The touchdown zone's tilt limit at `height_m` of the centre of mass above the deck (the
+/// estimate, whose deck height has standard deviation `deck_sigma_m`) and `d_m` horizontally
+/// from the touchdown point (see `Lander::touchdown_tilt_limit`); `None` outside. The zone's
+/// heights are tested on h − k σ, k = `control.touchdown_zone_margin_sigma`: as low as the
+/// frame may be.
 fn touchdown_zone_tilt_limit(
     c: &crate::params::ControlParams,
     max_tilt_rad: f64,
     height_m: f64,
+    deck_sigma_m: f64,
     d_m: f64,
 ) -> Option<f64> {
+    let height_m = height_m - c.touchdown_zone_margin_sigma * deck_sigma_m.max(0.0);
     let span_m = c.touchdown_zone_height_m - c.touchdown_full_limit_height_m;
     let frac = if span_m > 0.0 {
         ((height_m - c.touchdown_full_limit_height_m) / span_m).clamp(0.0, 1.0)
@@ -958,8 +1004,9 @@ mod tests {
         c.touchdown_full_limit_height_m = 0.13;
         c.touchdown_max_tilt_rad = 18f64.to_radians();
         let max = 45f64.to_radians();
-        let deg =
-            |h: f64, d: f64| touchdown_zone_tilt_limit(&p.control, max, h, d).map(f64::to_degrees);
+        let deg = |h: f64, d: f64| {
+            touchdown_zone_tilt_limit(&p.control, max, h, 0.0, d).map(f64::to_degrees)
+        };
         // Then: no limit above the zone or outside its radius, the vehicle's at its top, halfway
         // in the middle of the ramp, the touchdown tilt below the ramp
         assert_eq!(deg(0.25, 0.0), None);
@@ -969,8 +1016,23 @@ mod tests {
         assert!((deg(0.1, 0.1).unwrap() - 18.0).abs() < 1e-9);
         // And the default (full limit up to the zone's top): a step to the touchdown tilt
         let d = Params::defaults().unwrap();
-        let step = touchdown_zone_tilt_limit(&d.control, d.vehicle.max_tilt_rad, 0.19, 0.0);
+        let step = touchdown_zone_tilt_limit(&d.control, d.vehicle.max_tilt_rad, 0.19, 0.0, 0.0);
         assert_eq!(step, Some(d.control.touchdown_max_tilt_rad));
+    }
+
+    #[test]
+    fn given_a_drifted_deck_height_when_the_estimate_is_above_the_zone_then_the_limit_holds() {
+        // Given the default zone (18 deg below 0.2 m, 2 sigma of the deck height's margin) and a
+        // frame whose estimate puts it 0.22 m above the deck, on the touchdown point
+        let d = Params::defaults().unwrap();
+        let limit = |sigma_m: f64| {
+            touchdown_zone_tilt_limit(&d.control, d.vehicle.max_tilt_rad, 0.22, sigma_m, 0.0)
+        };
+        // When the deck height is known to 5 mm (tags in view): above the zone, no limit
+        assert_eq!(limit(0.005), None);
+        // When it drifted to 5 cm (half a second without tags at 0.1 m/sqrt(s)): the frame may
+        // be 0.12 m up: the touchdown tilt holds
+        assert_eq!(limit(0.05), Some(d.control.touchdown_max_tilt_rad));
     }
 
     /// Point-mass "autopilot": applies the setpoint's specific force exactly.

@@ -237,6 +237,11 @@ pub struct ControlParams {
     /// of mass above the deck and rises linearly to `vehicle.max_tilt_deg` at
     /// `touchdown_zone_height_m` (equal: a step, no ramp), m.
     pub touchdown_full_limit_height_m: f64,
+    /// The zone's heights are tested on the height above the deck lowered by this many
+    /// standard deviations of the deck height's estimate (it grows with the autopilot's
+    /// vertical drift since the tags were last seen): the limit holds wherever the feet may
+    /// be about to meet the deck, 1 (0: on the estimate itself).
+    pub touchdown_zone_margin_sigma: f64,
 }
 
 /// MPC planner (paper II-B, eq. 1).
@@ -1007,6 +1012,11 @@ impl Params {
         nonneg(
             "control.touchdown_zone_radius_m",
             c.touchdown_zone_radius_m,
+            10.0,
+        )?;
+        nonneg(
+            "control.touchdown_zone_margin_sigma",
+            c.touchdown_zone_margin_sigma,
             10.0,
         )?;
         check_range(

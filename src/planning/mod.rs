@@ -354,7 +354,8 @@ impl Planner {
     /// in the moving frame and c `search_cruise_speed_mps` or `landing_approach_speed_mps` (a
     /// cap on the mean approach speed relative to the platform); minimum time solves at N and, when the discretisation or the
     /// platform's turn makes N infeasible, at N + 1, ... (at most [`MIN_TIME_EXTRA_STEPS`]
-    /// more). An infeasible minimum-jerk horizon falls back to minimum time.
+    /// more), then galloping to `max_steps` (an axis that must overshoot and come back needs
+    /// more than the bound sees). An infeasible minimum-jerk horizon falls back to minimum time.
     /// Returns the info and whether the result sits in `fallback_candidate` (never, here).
     #[allow(clippy::type_complexity)]
     fn plan_to_platform(
@@ -479,8 +480,20 @@ impl Planner {
                 }
                 steps += 1;
             }
+            // None within the extra steps: the relative-frame bound is per axis and ignores the
+            // overshoot an axis needs when it starts too fast towards its end (a descent met
+            // 8 cm above the touchdown point at 0.35 m/s needs 13 steps where the bound says
+            // 6); gallop on (2, 4, 8, … steps further) to the longest horizon.
+            let mut gap = 2;
+            while r.is_err() && steps < p.max_steps {
+                steps = (last + gap).min(p.max_steps);
+                let (r2, t2) = attempt(self, steps, &mut tally);
+                r = r2;
+                target = t2;
+                gap *= 2;
+            }
         }
-        if r.is_err() && n_mt + MIN_TIME_EXTRA_STEPS > p.max_steps {
+        if r.is_err() && steps >= p.max_steps {
             // The search reached the longest horizon without a feasible one.
             r = Err(PlanFailure::NoFeasibleHorizon {
                 lower_bound_steps: n_mt.min(p.max_steps + 1),
@@ -502,7 +515,8 @@ impl Planner {
     }
 }
 
-/// Landing at minimum time: horizons tried beyond the relative-frame Ruckig bound.
+/// Landing at minimum time: horizons tried one by one beyond the relative-frame Ruckig bound;
+/// past them the search gallops on (2, 4, 8, … steps further) to `planner.max_steps`.
 pub const MIN_TIME_EXTRA_STEPS: usize = 6;
 
 #[cfg(test)]

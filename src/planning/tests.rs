@@ -812,3 +812,43 @@ fn given_a_platform_frame_point_when_mapped_to_ned_and_back_then_it_is_the_same_
     let h = pf.heading_unit();
     assert!(((ne - pf.p_ne_m).dot(&h) + 0.4).abs() < 1e-12);
 }
+
+#[test]
+fn given_a_descent_met_too_fast_above_the_touchdown_point_when_replanned_then_a_longer_horizon_is_found(
+) {
+    // Given the state of moving-scenario tuning seed 75 at 9.422 s: 8 cm above the touchdown
+    // point (local frame, the deck at -0.115 m after EKF2's height offset), descending at
+    // 0.35 m/s and still accelerating down, 0.5 m behind it horizontally at the platform's
+    // speed. Its vertical axis must brake and come back, which the per-axis bound does not see:
+    // no horizon within the bound's 6 extra steps is feasible (that flight failed to plan for
+    // 0.5 s and handed back)
+    let p = params();
+    let mut planner = Planner::new(&p).expect("planner");
+    let uav = KinematicState {
+        p_ned_m: Vector3::new(-0.234_018_6, 0.491_733_5, -0.024_942_9),
+        v_ned_mps: Vector3::new(0.812_135_9, 0.132_771_5, 0.351_268_5),
+        a_ned_mps2: Vector3::new(-0.548_229_9, 0.239_225_2, 0.263_883_9),
+    };
+    let inp = PlanInput {
+        mode: PlanMode::Landing,
+        uav,
+        platform: PlatformState {
+            p_ne_m: Vector2::new(0.0651, 0.5759),
+            speed_mps: 0.8936,
+            heading_rad: 0.3112,
+            yaw_rate_radps: 0.05,
+        },
+        deck_height_m: -0.1146,
+        deck_height_sigma_m: 0.01,
+    };
+    // When replanned
+    let out = planner.update(0.0, &inp);
+    // Then a plan is found beyond the extra steps (14 steps; without the search past them: no
+    // plan, the z axis infeasible at 12), and it meets the target
+    assert!(out.replanned, "{:?}", out.status);
+    let traj = out.trajectory.expect("plan");
+    assert!(traj.steps() > 12, "{} steps", traj.steps());
+    assert_eq!(out.status.objective, Some(Objective::MinTime));
+    let end = traj.final_state().expect("end");
+    assert!((end.p_ned_m - out.target.p_ned_m).amax() <= TERMINAL_ABS_TOL);
+}
