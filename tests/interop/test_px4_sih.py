@@ -187,7 +187,9 @@ class Px4Sih(unittest.TestCase):
         # PX4: AUTO.LOITER (main 4, sub 3) after the hand-back, within 4 s of the last fix.
         gps_end = t_rover + GPS_FOR_S
         loiter = [t for t, main, sub, armed in gcs.beats if t > gps_end and (main, sub) == (4, 3)]
-        self.assertTrue(loiter, "PX4 reached AUTO.LOITER")
+        seen = sorted({(main, sub, armed) for t, main, sub, armed in gcs.beats if t > gps_end})
+        self.assertTrue(loiter, f"PX4 reached AUTO.LOITER; after the last fix it sent (main, sub, "
+                                f"armed) {seen} in {len(gcs.beats)} heartbeats")
         print(f"[px4] AUTO.LOITER {loiter[0] - gps_end:.1f} s after the last GPS fix")
         self.assertLess(loiter[0] - gps_end, 4.0)
         self.assert_holding_after(gcs, t_exit)
