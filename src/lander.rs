@@ -1475,6 +1475,70 @@ mod tests {
     }
 
     #[test]
+    fn given_a_guarded_reference_when_replanned_then_the_plan_starts_from_the_reference_flown() {
+        // Given a lander with a Landing plan towards a static platform, sampled at 0.1 s
+        let params = Params::defaults().unwrap();
+        let vehicle = vehicle_at(Vector3::new(2.0, 1.0, -1.0), Vector3::zeros());
+        let landing = || {
+            let mut lander = Lander::new(&params).unwrap();
+            let gps = PlatformMeasurement {
+                t_s: 0.0,
+                source: MeasurementSource::Gps,
+                p_ne_m: Vector2::new(4.0, 1.0),
+                heading_rad: Some(0.0),
+                cov_p_m2: Matrix2::identity() * 0.09,
+                var_heading_rad2: 0.01,
+                p_d_m: None,
+                var_d_m2: 0.0,
+            };
+            let input = LanderInput {
+                vehicle: Some(vehicle),
+                measurements: &[gps],
+                autopilot_landed: false,
+            };
+            lander.update(0.0, &input);
+            let pf = lander
+                .ekf()
+                .estimate_at(0.0)
+                .expect("initialised by the fix");
+            assert!(
+                lander
+                    .replan(0.0, PlanMode::Landing, &vehicle, &pf)
+                    .accepted
+            );
+            (lander, pf)
+        };
+        let t_s = 0.1;
+        let (mut lander, pf) = landing();
+        let planned = lander.planner.trajectory().unwrap().sample(t_s).unwrap();
+        // ... and the deck guard's change of the last tick: the reference 0.1 m above the plan,
+        // not descending (a descent held above the deck)
+        let lift = Vector3::new(0.0, 0.0, -0.1);
+        let offset = Reference {
+            p_ned_m: lift,
+            v_ned_mps: Vector3::new(0.0, 0.0, -planned.v_ned_mps.z),
+            a_ned_mps2: Vector3::new(0.0, 0.0, -planned.a_ned_mps2.z),
+        };
+        let at = vehicle_at(planned.p_ned_m + lift, planned.v_ned_mps);
+        let search_start = |lander: &mut Lander| {
+            assert!(lander.replan(t_s, PlanMode::Search, &at, &pf).accepted);
+            lander.planner.trajectory().unwrap().sample(t_s).unwrap()
+        };
+        // When a Search is planned from there (the tags lost by the deck)
+        lander.guard_offset = Some((t_s - 0.02, offset));
+        let flown = search_start(&mut lander);
+        // Then it starts where the reference was flown: lifted, not descending
+        assert!((flown.p_ned_m - at.p_ned_m).norm() < 1e-9, "{flown:?}");
+        assert!(flown.v_ned_mps.z.abs() < 1e-9 && flown.a_ned_mps2.z.abs() < 1e-9);
+        // And with the guards' change too old (or none), from the plan itself
+        let (mut lander, _) = landing();
+        lander.guard_offset = Some((t_s - 1.0, offset));
+        let raw = search_start(&mut lander);
+        assert!((raw.p_ned_m - planned.p_ned_m).norm() < 1e-9, "{raw:?}");
+        assert!((raw.v_ned_mps - planned.v_ned_mps).norm() < 1e-9);
+    }
+
+    #[test]
     fn given_no_vehicle_state_then_idle_and_no_setpoint() {
         let params = Params::defaults().unwrap();
         let mut lander = Lander::new(&params).unwrap();
