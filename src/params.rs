@@ -353,6 +353,16 @@ pub struct EkfParams {
     pub gps_offset_sigma_m: f64,
     /// Correlation time of that offset (first-order Gauss-Markov), s.
     pub gps_offset_tau_s: f64,
+    /// Stationary 1-sigma of the tag heading's bias (the autopilot's heading error as the
+    /// camera sees it; a state of the platform EKF, 0: none) (file key
+    /// `vision_heading_bias_sigma_deg`).
+    #[serde(
+        rename = "vision_heading_bias_sigma_deg",
+        deserialize_with = "deg_to_rad"
+    )]
+    pub vision_heading_bias_sigma_rad: f64,
+    /// Correlation time of that bias (first-order Gauss-Markov), s.
+    pub vision_heading_bias_tau_s: f64,
     /// GPS fixes dated 0.2 s to this long after the newest vision measurement are not fused
     /// (the tags just lost: the vision-anchored prediction is better), s (0: always fused).
     pub gps_hold_after_vision_s: f64,
@@ -1218,6 +1228,18 @@ impl Params {
         check_range("ekf.history_s", e.history_s, 0.0, 10.0, false)?;
         pos("ekf.diverged_sigma_pos_m", e.diverged_sigma_pos_m, 1000.0)?;
         nonneg("ekf.gps_offset_sigma_m", e.gps_offset_sigma_m, 100.0)?;
+        nonneg(
+            "ekf.vision_heading_bias_sigma_deg",
+            e.vision_heading_bias_sigma_rad.to_degrees(),
+            30.0,
+        )?;
+        check_range(
+            "ekf.vision_heading_bias_tau_s",
+            e.vision_heading_bias_tau_s,
+            1.0,
+            1.0e6,
+            false,
+        )?;
         check_range(
             "ekf.gps_offset_tau_s",
             e.gps_offset_tau_s,

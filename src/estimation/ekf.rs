@@ -10,10 +10,20 @@
 //!   `gps_offset_tau_s`). While the tags are in view, vision pins p and the fixes learn b; when
 //!   the camera loses the tags by the deck, the fixes then keep the estimate where vision left
 //!   it instead of pulling it by the offset (which put the feet off the deck's rear edge).
-//!   Full state x = [px, py, v, θ, θ̇, bx, by]; `gps_offset_sigma_m = 0` is the paper's 5-state
+//!   `gps_offset_sigma_m = 0` (and no heading bias state, below) is the paper's 5-state
 //!   filter. Before the first vision measurement the offset is unobservable and the fixes
 //!   measure p alone (following on GPS is the paper's filter: with the offset taking a share of
 //!   every innovation, real PX4 SIH's GPS-only follow lagged, standoff p95 3.1 m against 0.45 m).
+//! - The tag heading's bias: the camera measures the tag's heading through the autopilot's own
+//!   heading estimate, whose error (a degree or more on a real aircraft, 11-13° after a long
+//!   circling follow on PX4 SIH) the tag bundle's pose cannot see; the unicycle then carries the
+//!   platform along that biased heading while the tags are out of view by the deck (2.5° at
+//!   5 m/s: 0.2 m sideways in one blind second). A vision heading measures θ + δ, δ a state
+//!   (first-order Gauss-Markov, `vision_heading_bias_sigma_deg`, `vision_heading_bias_tau_s`);
+//!   the track of the positions (the course) and the GPS heading measure θ itself, so a moving
+//!   platform's δ is learned while the tags are in view. Full state
+//!   x = [px, py, v, θ, θ̇, bx, by, δ]; `vision_heading_bias_sigma_deg = 0` leaves the heading
+//!   as the tags measure it.
 //! - Hold: a GPS fix dated 0.2 s to `gps_hold_after_vision_s` after the newest vision
 //!   measurement is not fused (the prediction from the vision-anchored state is better for a
 //!   short gap than a fix 0.3 m off, which the process noise turns into a velocity error); it
@@ -36,10 +46,14 @@ use super::unicycle::{sinc, sinc_deriv, wrap_pi, PlatformState};
 use crate::params::EkfParams;
 use nalgebra::{Matrix2, Matrix3, Matrix5, SMatrix, SVector, Vector2, Vector3};
 
-/// Filter state [px, py, v, θ, θ̇, bx, by] (b: the GPS frame's offset, see the module docs).
-type StateVec = SVector<f64, 7>;
+/// Filter state [px, py, v, θ, θ̇, bx, by, δ] (b: the GPS frame's offset, δ: the tag heading's
+/// bias, see the module docs).
+type StateVec = SVector<f64, 8>;
 /// Its covariance.
-type StateCov = SMatrix<f64, 7, 7>;
+type StateCov = SMatrix<f64, 8, 8>;
+
+/// Index of the vision heading's bias δ in the state (see the module docs).
+const BIAS_H: usize = 7;
 use serde::Serialize;
 use std::collections::VecDeque;
 
@@ -309,6 +323,13 @@ fn propagate(params: &EkfParams, x: &StateVec, p: &StateCov, dt_s: f64) -> (Stat
     let phi_b = (-dt_s / tau).exp();
     x1[5] *= phi_b;
     x1[6] *= phi_b;
+    // The tag heading's bias: first-order Gauss-Markov too.
+    let (sd, tau_d) = (
+        params.vision_heading_bias_sigma_rad,
+        params.vision_heading_bias_tau_s,
+    );
+    let phi_d = (-dt_s / tau_d).exp();
+    x1[BIAS_H] *= phi_d;
     let (v, th, w, dt) = (x[2], x[3], x[4], dt_s);
     // Jacobian of the chord form of `PlatformState::predict`: with h = ω dt/2, m = θ + h,
     // S = sinc(h): px' = px + v dt S cos m, py' = py + v dt S sin m.
@@ -318,6 +339,7 @@ fn propagate(params: &EkfParams, x: &StateVec, p: &StateCov, dt_s: f64) -> (Stat
     let mut f = StateCov::identity();
     f[(5, 5)] = phi_b;
     f[(6, 6)] = phi_b;
+    f[(BIAS_H, BIAS_H)] = phi_d;
     f[(0, 2)] = dt * sc * cm;
     f[(1, 2)] = dt * sc * sm;
     f[(0, 3)] = -v * dt * sc * sm;
@@ -334,6 +356,7 @@ fn propagate(params: &EkfParams, x: &StateVec, p: &StateCov, dt_s: f64) -> (Stat
     let mut q = StateCov::zeros();
     q[(5, 5)] = sb * sb * (1.0 - phi_b * phi_b);
     q[(6, 6)] = q[(5, 5)];
+    q[(BIAS_H, BIAS_H)] = sd * sd * (1.0 - phi_d * phi_d);
     let upp = u * u.transpose() * (qa * dt3 / 3.0);
     q.fixed_view_mut::<2, 2>(0, 0).copy_from(&upp);
     q[(0, 2)] = qa * dt2 / 2.0 * u.x;
@@ -446,6 +469,15 @@ impl PlatformEkf {
         }
         p[(2, 2)] = self.params.init_sigma_speed_mps.powi(2);
         p[(3, 3)] = m.var_heading_rad2;
+        // A vision heading is θ + δ with δ at 0 ± σδ: θ = h − δ carries δ's variance and is
+        // correlated with it; a GPS heading measures θ, independent of δ.
+        let vd = self.params.vision_heading_bias_sigma_rad.powi(2);
+        p[(BIAS_H, BIAS_H)] = vd;
+        if m.source == MeasurementSource::Vision && m.heading_rad.is_some() {
+            p[(3, 3)] += vd;
+            p[(3, BIAS_H)] = -vd;
+            p[(BIAS_H, 3)] = -vd;
+        }
         p[(4, 4)] = self.params.init_sigma_yaw_rate_radps.powi(2);
         self.p = p;
         self.t_s = m.t_s;
@@ -472,12 +504,18 @@ impl PlatformEkf {
             0.0
         };
         let z_pred = Vector2::new(xp[0] + b * xp[5], xp[1] + b * xp[6]);
+        // A vision heading measures θ + δ (the tag heading's bias), a GPS one θ.
+        let d = if m.source == MeasurementSource::Vision {
+            1.0
+        } else {
+            0.0
+        };
         match m.heading_rad {
             Some(h) => {
-                let hm = SMatrix::<f64, 3, 7>::from_row_slice(&[
-                    1.0, 0.0, 0.0, 0.0, 0.0, b, 0.0, //
-                    0.0, 1.0, 0.0, 0.0, 0.0, 0.0, b, //
-                    0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0,
+                let hm = SMatrix::<f64, 3, 8>::from_row_slice(&[
+                    1.0, 0.0, 0.0, 0.0, 0.0, b, 0.0, 0.0, //
+                    0.0, 1.0, 0.0, 0.0, 0.0, 0.0, b, 0.0, //
+                    0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, d,
                 ]);
                 let mut r = Matrix3::zeros();
                 r.fixed_view_mut::<2, 2>(0, 0).copy_from(&m.cov_p_m2);
@@ -485,7 +523,7 @@ impl PlatformEkf {
                 let y = Vector3::new(
                     m.p_ne_m.x - z_pred.x,
                     m.p_ne_m.y - z_pred.y,
-                    wrap_pi(h - xp[3]),
+                    wrap_pi(h - xp[3] - d * xp[BIAS_H]),
                 );
                 let s = hm * pp * hm.transpose() + r;
                 let Some(s_inv) = s.try_inverse() else {
@@ -514,9 +552,9 @@ impl PlatformEkf {
                 )
             }
             None => {
-                let hm = SMatrix::<f64, 2, 7>::from_row_slice(&[
-                    1.0, 0.0, 0.0, 0.0, 0.0, b, 0.0, //
-                    0.0, 1.0, 0.0, 0.0, 0.0, 0.0, b,
+                let hm = SMatrix::<f64, 2, 8>::from_row_slice(&[
+                    1.0, 0.0, 0.0, 0.0, 0.0, b, 0.0, 0.0, //
+                    0.0, 1.0, 0.0, 0.0, 0.0, 0.0, b, 0.0,
                 ]);
                 let y = m.p_ne_m - z_pred;
                 let s = hm * pp * hm.transpose() + m.cov_p_m2;
@@ -799,6 +837,7 @@ mod tests {
         let mut p = params();
         p.gps_offset_sigma_m = 0.0;
         p.gps_hold_after_vision_s = 0.0;
+        p.vision_heading_bias_sigma_rad = 0.0;
         p
     }
 
@@ -819,6 +858,7 @@ mod tests {
         let phi = (-dt / p.gps_offset_tau_s).exp();
         y[5] *= phi;
         y[6] *= phi;
+        y[BIAS_H] *= (-dt / p.vision_heading_bias_tau_s).exp();
         y
     }
 
@@ -1238,8 +1278,10 @@ mod tests {
     #[test]
     fn given_a_yaw_biased_tag_heading_when_its_sigma_covers_the_bias_then_the_track_sets_the_course(
     ) {
-        // Given a 1.5 deg error of the autopilot's yaw in every tag heading, on a 5 m/s truck
-        let p = params();
+        // Given a 1.5 deg error of the autopilot's yaw in every tag heading, on a 5 m/s truck,
+        // and a filter without the bias state (vision_heading_bias_sigma_deg = 0)
+        let mut p = params();
+        p.vision_heading_bias_sigma_rad = 0.0;
         let bias = 1.5f64.to_radians();
         let mean_abs = |sigma_deg: f64| {
             (0..50)
@@ -1247,17 +1289,46 @@ mod tests {
                 .sum::<f64>()
                 / 50.0
         };
-        // When the filter takes the headings as 0.5 deg noise (independent per frame) or with
-        // the 3 deg of vision.heading_sigma_deg
+        // When the filter takes the headings as 0.5 deg noise (independent per frame) or as
+        // 3 deg
         let (tight, wide) = (mean_abs(0.5), mean_abs(3.0));
         eprintln!("cross-track error after 1 s blind: {tight:.3} m (0.5 deg), {wide:.3} m (3 deg)");
         // Then the tight filter drives along the biased heading (5 m/s x sin 1.5 deg: 0.13 m
         // after 1 s blind, more with the yaw rate the bias's changes spin up; measured 0.26 m),
         // the wide one mostly along the positions' track (measured 0.085 m: the per-frame
-        // headings still pull the course by about a degree; a bias state would remove that)
+        // headings still pull the course by about a degree)
         assert!(tight > 0.13, "tight: {tight} m");
         assert!(wide < 0.12, "wide: {wide} m");
         assert!(wide < 0.5 * tight, "{wide} vs {tight} m");
+    }
+
+    #[test]
+    fn given_a_yaw_biased_tag_heading_when_the_bias_is_a_state_then_the_blind_track_follows_the_course(
+    ) {
+        // Given tag headings 1.5 or 3 deg off (the autopilot's yaw error) on a 5 m/s truck,
+        // told as 0.5 deg noise, and the filter with and without the bias state
+        let with = params();
+        assert!(with.vision_heading_bias_sigma_rad > 0.0);
+        let mut without = with.clone();
+        without.vision_heading_bias_sigma_rad = 0.0;
+        for bias_deg in [1.5f64, 3.0] {
+            let mean_abs = |p: &EkfParams| {
+                (0..50)
+                    .map(|s| blind_truck(p, s, bias_deg.to_radians(), 0.5f64.to_radians()).abs())
+                    .sum::<f64>()
+                    / 50.0
+            };
+            // When the camera is blind for 1 s after 6 s of tags
+            let (a, b) = (mean_abs(&with), mean_abs(&without));
+            eprintln!("bias {bias_deg} deg: cross-track {a:.3} m with the state, {b:.3} m without");
+            // Then with the state the course comes from the track (the bias learned in 6 s at
+            // 5 m/s; measured 0.036 and 0.037 m), without it the platform is carried along the
+            // biased heading (at least 5 m/s x sin(bias) x 1 s; measured 0.26 and 0.31 m)
+            let drift = 5.0 * bias_deg.to_radians().sin();
+            assert!(b > drift, "without: {b} m");
+            assert!(a < 0.3 * b, "with: {a} m vs {b} m");
+            assert!(a < 0.05, "with: {a} m");
+        }
     }
 
     #[test]
@@ -1331,12 +1402,12 @@ mod tests {
     fn given_analytic_jacobian_then_matches_finite_differences() {
         let p = params();
         for w in [0.0, 1e-7, 0.3, -0.7] {
-            let x = StateVec::from_column_slice(&[1.0, -2.0, 1.5, 0.7, w, 0.3, -0.2]);
+            let x = StateVec::from_column_slice(&[1.0, -2.0, 1.5, 0.7, w, 0.3, -0.2, 0.04]);
             let dt = 0.5;
             let (_, p1) = propagate(&p, &x, &StateCov::zeros(), dt);
             // With P = 0, P1 = Q; use P = e_i e_iᵀ to extract F columns: F e_i e_iᵀ Fᵀ.
             let mut fd = StateCov::zeros();
-            for i in 0..7 {
+            for i in 0..8 {
                 let h = 1e-6;
                 let mut a = x;
                 let mut b = x;
@@ -1348,7 +1419,7 @@ mod tests {
                 col[3] = wrap_pi(fa[3] - fb[3]) / (2.0 * h);
                 fd.set_column(i, &col);
             }
-            for i in 0..7 {
+            for i in 0..8 {
                 let mut e = StateCov::zeros();
                 e[(i, i)] = 1.0;
                 let (_, pi) = propagate(&p, &x, &e, dt);
