@@ -1070,12 +1070,9 @@ mod tests {
         end: Option<(f64, Vector3<f64>)>,
     }
 
-    #[test]
-    fn given_fixes_before_the_flight_when_observed_then_gps_is_fused_and_vision_waits() {
-        // Given a GPS fix and a vision measurement queued during the handshake
-        let params = Params::from_toml_str(Params::default_file_text(), "default.toml").unwrap();
-        let mut lander = Lander::new(&params).unwrap();
-        let m = |t_s: f64, source| PlatformMeasurement {
+    /// A measurement of a platform at (4, 1) m heading north, 0.3 m and 0.1 rad 1 sigma.
+    fn fix_4_1(t_s: f64, source: MeasurementSource) -> PlatformMeasurement {
+        PlatformMeasurement {
             t_s,
             source,
             p_ne_m: Vector2::new(4.0, 1.0),
@@ -1084,10 +1081,17 @@ mod tests {
             var_heading_rad2: 0.01,
             p_d_m: None,
             var_d_m2: 0.0,
-        };
+        }
+    }
+
+    #[test]
+    fn given_fixes_before_the_flight_when_observed_then_gps_is_fused_and_vision_waits() {
+        // Given a GPS fix and a vision measurement queued during the handshake
+        let params = Params::from_toml_str(Params::default_file_text(), "default.toml").unwrap();
+        let mut lander = Lander::new(&params).unwrap();
         let mut pending = vec![
-            m(0.6, MeasurementSource::Vision),
-            m(0.5, MeasurementSource::Gps),
+            fix_4_1(0.6, MeasurementSource::Vision),
+            fix_4_1(0.5, MeasurementSource::Gps),
         ];
         // When the lander observes them before the flight
         lander.observe_gps(0.7, &mut pending);
@@ -1481,16 +1485,7 @@ mod tests {
         let vehicle = vehicle_at(Vector3::new(2.0, 1.0, -1.0), Vector3::zeros());
         let landing = || {
             let mut lander = Lander::new(&params).unwrap();
-            let gps = PlatformMeasurement {
-                t_s: 0.0,
-                source: MeasurementSource::Gps,
-                p_ne_m: Vector2::new(4.0, 1.0),
-                heading_rad: Some(0.0),
-                cov_p_m2: Matrix2::identity() * 0.09,
-                var_heading_rad2: 0.01,
-                p_d_m: None,
-                var_d_m2: 0.0,
-            };
+            let gps = fix_4_1(0.0, MeasurementSource::Gps);
             let input = LanderInput {
                 vehicle: Some(vehicle),
                 measurements: &[gps],
