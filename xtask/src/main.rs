@@ -25,6 +25,8 @@ const APT_PACKAGES: &[&str] = &[
     "libapriltag-dev",
     "python3-venv",
     "fonts-dejavu-core",
+    // GNU parallel: the campaign-shard test runs seed-range shards through it.
+    "parallel",
 ];
 
 /// Python packages of the independent peers used by the interop tests.

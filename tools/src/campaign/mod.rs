@@ -244,12 +244,15 @@ pub fn camera_matches(
 }
 
 fn error_result(seed: u64, opts: &RunOptions, message: String) -> RunResult {
-    RunResult::error(
+    let mut r = RunResult::error(
         seed,
         opts.variant.to_string(),
         opts.params.planner.strategy.to_string(),
         message,
-    )
+    );
+    r.scenario = opts.scenario.name.clone();
+    r.config_id = opts.config_id();
+    r
 }
 
 /// Runs `seeds` in parallel (one vision pipeline per rayon job split, built on its worker
@@ -442,6 +445,80 @@ pub fn read_runs(files: &[PathBuf]) -> Result<Vec<RunResult>, CampaignError> {
 }
 
 fn merge(files: &[PathBuf], json: bool) -> Result<(), CampaignError> {
-    let runs = read_runs(files)?;
-    print_summary(&stats::summarize(&runs), json)
+    let merged = merge_shards(files)?;
+    for r in &merged.missing {
+        eprintln!(
+            "dynland campaign merge: warning: seeds {}..{} are in no file (a shard missing or cut short?)",
+            r.start, r.end
+        );
+    }
+    print_summary(&stats::summarize(&merged.runs), json)
+}
+
+/// Shards merged by [`merge_shards`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Merged {
+    /// Every run, sorted by seed.
+    pub runs: Vec<RunResult>,
+    /// Seed ranges between the smallest and the largest seed that no file holds.
+    pub missing: Vec<std::ops::Range<u64>>,
+}
+
+/// Reads the JSON-line files of a campaign's shards (e.g. one per seed range, from several
+/// machines) and checks that they are one campaign: every seed at most once, and one
+/// [`RunResult::config_id`] (lines without one, from before it was recorded, are not checked).
+/// Errors name the file and line of both sides.
+pub fn merge_shards(files: &[PathBuf]) -> Result<Merged, CampaignError> {
+    struct Seen {
+        file: usize,
+        run: usize,
+    }
+    let mut runs: Vec<(RunResult, Seen)> = vec![];
+    for (fi, f) in files.iter().enumerate() {
+        for (li, r) in read_runs(std::slice::from_ref(f))?.into_iter().enumerate() {
+            runs.push((
+                r,
+                Seen {
+                    file: fi,
+                    run: li + 1,
+                },
+            ));
+        }
+    }
+    let at = |s: &Seen| format!("{} (run {})", files[s.file].display(), s.run);
+    let reference = runs.iter().find(|(r, _)| !r.config_id.is_empty());
+    if let Some((r0, s0)) = reference {
+        if let Some((r, s)) = runs
+            .iter()
+            .find(|(r, _)| !r.config_id.is_empty() && r.config_id != r0.config_id)
+        {
+            return Err(CampaignError::Config(format!(
+                "{} (scenario {}, controller {}, config {}) is not the campaign of {} (scenario {}, controller {}, config {}): only shards of one campaign (the same params, scenario, controller and options) merge",
+                at(s), r.scenario, r.controller, r.config_id,
+                at(s0), r0.scenario, r0.controller, r0.config_id
+            )));
+        }
+    }
+    runs.sort_by_key(|(r, s)| (r.seed, s.file, s.run));
+    for w in runs.windows(2) {
+        if w[0].0.seed == w[1].0.seed {
+            return Err(CampaignError::Config(format!(
+                "seed {} is in {} and in {}: the shards overlap (give each shard its own seed range)",
+                w[0].0.seed,
+                at(&w[0].1),
+                at(&w[1].1)
+            )));
+        }
+    }
+    let mut missing = vec![];
+    for w in runs.windows(2) {
+        let (a, b) = (w[0].0.seed, w[1].0.seed);
+        if b > a + 1 {
+            missing.push(a + 1..b);
+        }
+    }
+    Ok(Merged {
+        runs: runs.into_iter().map(|(r, _)| r).collect(),
+        missing,
+    })
 }

@@ -227,6 +227,14 @@ pub struct RunResult {
     /// Landing strategy (`direct`, `hover-then-descend`).
     #[serde(default)]
     pub planner: String,
+    /// Scenario name (empty in lines written before it was recorded).
+    #[serde(default)]
+    pub scenario: String,
+    /// Fingerprint of everything that defines the campaign but the seed (the resolved params,
+    /// scenario, controller and options; [`super::runner::RunOptions::config_id`]): shards
+    /// merge only when it agrees (empty in lines written before it was recorded).
+    #[serde(default)]
+    pub config_id: String,
     /// Exposure time of the first accepted tag detection (world / autopilot time), s.
     pub first_detection_s: Option<f64>,
     /// Distance from the vehicle to P (base of the plate) at the first detection's exposure
@@ -327,6 +335,8 @@ impl RunResult {
             reason: Some(message),
             controller,
             planner,
+            scenario: String::new(),
+            config_id: String::new(),
             first_detection_s: None,
             first_detection_range_m: None,
             landing_time_s: None,

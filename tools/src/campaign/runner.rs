@@ -88,6 +88,26 @@ impl RunOptions {
             render_on_demand: true,
         }
     }
+
+    /// Fingerprint of everything here that shapes a flight, the seed aside: FNV-1a (64 bit, hex)
+    /// of the resolved params, scenario, controller, camera, vision latency, linger and the
+    /// emulated MPC_THR_HOVER. `trace` and `render_on_demand` are left out: they change what is
+    /// recorded or rendered, not the flight. Two runs with the same id and seed fly the same.
+    pub fn config_id(&self) -> String {
+        let text = format!(
+            "{:?}|{:?}|{:?}|{:?}|{:?}|{:?}|{:?}",
+            self.params,
+            self.scenario,
+            self.variant,
+            self.camera,
+            self.vision_latency_s,
+            self.linger_s,
+            self.px4_hover_param
+        );
+        let mut h = SetpointHash::default();
+        h.add(text.as_bytes());
+        h.hex()
+    }
 }
 
 /// Failures that stop a run (configuration; a flight's own failures are outcomes).
@@ -564,6 +584,8 @@ fn result(
         opts.params.planner.strategy.to_string(),
         String::new(),
     );
+    r.scenario = opts.scenario.name.clone();
+    r.config_id = opts.config_id();
     r.outcome = outcome;
     r.reason = reason;
     r.first_detection_s = first_detection_s;
