@@ -461,6 +461,29 @@ fn assert_lands(scenario: &str) {
     assert_eq!(o["app"]["link"]["garbage_datagrams"], 0);
     assert_eq!(o["app"]["link"]["foreign"], 0);
     assert_log_complete(Path::new(o["log"].as_str().expect("log")));
+    // Every measured frame's latency, arrival to the setpoint that used it, is in the log, its
+    // split adding up; the report's count is the log's (no timing bound: shared machines).
+    let lat = dynland::log::read_topic::<Value>(
+        Path::new(o["log"].as_str().expect("log")),
+        "/vision/latency",
+    )
+    .expect("read /vision/latency");
+    assert!(lat.len() >= 10, "{} latency records", lat.len());
+    for (_, r) in &lat {
+        let part = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
+        let (d, h, c, t) = (
+            part("detect_ms"),
+            part("handover_ms"),
+            part("control_ms"),
+            part("total_ms"),
+        );
+        assert!(d >= 0.0 && h >= 0.0 && c >= 0.0, "{r}");
+        assert!((d + h + c - t).abs() < 1e-6, "{r}");
+    }
+    assert_eq!(
+        o["app"]["vision_latency"]["frames"].as_u64(),
+        Some(lat.len() as u64)
+    );
     assert_eq!(
         sim["outcome"], "landed",
         "{scenario}: simulator {} ({}): {o}",

@@ -10,6 +10,7 @@
 //!
 //! The log is flushed once a second and on every exit path.
 
+use super::latency::{LatencySummary, LatencyTracker};
 use super::transport::{Link, LinkError, LinkUrl};
 use crate::lander::LanderError;
 use crate::log::records::Record;
@@ -100,6 +101,9 @@ pub struct FlyReport {
     pub link: LinkCounters,
     /// Flight log.
     pub log: PathBuf,
+    /// Camera frame to setpoint latency (`None` without the camera or without a measurement
+    /// that reached a setpoint).
+    pub vision_latency: Option<LatencySummary>,
 }
 
 /// Errors that stop the app before or outside a flight.
@@ -153,6 +157,10 @@ struct Shell {
     gv_pins: SourcePins,
     /// MAVLink signing, when on.
     signing: Option<ShellSigning>,
+    /// Frame-to-setpoint latency.
+    latency: LatencyTracker,
+    /// Scratch for the latency records of one send.
+    latency_out: Vec<crate::log::records::LatencyRecord>,
 }
 
 /// The shell's signing state: the rejection monitor and the persisted timestamp.
@@ -291,9 +299,10 @@ impl Shell {
         let t = self.node.autopilot_time_s(local).unwrap_or(0.0);
         for ev in events {
             match ev {
-                VisionEvent::Output(out) => {
+                VisionEvent::Output(out, timing) => {
                     if let Some(m) = out.measurement {
                         self.node.on_vision(m);
+                        self.latency.taken(timing, Instant::now());
                     }
                 }
                 VisionEvent::Source(e) => self
@@ -338,10 +347,25 @@ impl Shell {
         for msg in std::mem::take(&mut self.out.messages) {
             match self.encoder.encode(&msg) {
                 Ok(bytes) => match link.send(bytes).await {
-                    Ok(()) => self.counters.sent += 1,
+                    Ok(()) => {
+                        self.counters.sent += 1;
+                        if matches!(msg, MavMessage::SET_ATTITUDE_TARGET(_)) {
+                            self.latency
+                                .setpoint_sent(Instant::now(), &mut self.latency_out);
+                        }
+                    }
                     Err(_) => self.counters.send_errors += 1,
                 },
                 Err(_) => self.counters.send_errors += 1,
+            }
+        }
+        if !self.latency_out.is_empty() {
+            let t = self
+                .node
+                .autopilot_time_s(self.t0.elapsed().as_secs_f64())
+                .unwrap_or(0.0);
+            for r in self.latency_out.drain(..) {
+                let _ = self.log.write_record(t, &Record::Latency(r));
             }
         }
         for (t, r) in self.out.records.drain(..) {
@@ -463,6 +487,9 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
         AtomicU64::new(1f64.to_bits()),
     ]);
     let t0 = Instant::now();
+    // The detection thread wakes the loop after each frame: a measurement is used by a tick at
+    // once instead of at the next periodic one (up to 1 / control.rate_hz later).
+    let vision_wake = Arc::new(tokio::sync::Notify::new());
     let vision = if params.camera.source == "none" {
         None
     } else {
@@ -480,7 +507,11 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
                 }
             })?;
         Some(
-            VisionWorker::spawn(&params, source, clock).map_err(|e| AppError::Camera {
+            VisionWorker::spawn_with_waker(&params, source, clock, {
+                let n = vision_wake.clone();
+                Some(Arc::new(move || n.notify_one()))
+            })
+            .map_err(|e| AppError::Camera {
                 source_url: params.camera.source.clone(),
                 message: e.to_string(),
             })?,
@@ -536,6 +567,8 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
         ap_pins,
         gv_pins,
         signing,
+        latency: LatencyTracker::new(),
+        latency_out: Vec::with_capacity(16),
     };
     // The first reserve before anything is signed.
     sh.persist_signing_timestamp();
@@ -572,6 +605,7 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
                 sh.signing_checks(ground.as_mut());
             }
             _ = tick.tick() => sh.tick(),
+            _ = vision_wake.notified() => sh.tick(),
             _ = log_flush.tick() => { let _ = sh.log.flush(); }
             _ = tokio::signal::ctrl_c() => sh.stop(StopRequest::Interrupt),
             _ = sigterm.recv() => sh.stop(StopRequest::Terminate),
@@ -605,12 +639,25 @@ pub async fn fly(opts: FlyOptions) -> Result<FlyReport, AppError> {
         (Some(a), Some(b)) if end == FlyEnd::Landed => Some(b - a),
         _ => None,
     };
+    let vision_latency = sh.latency.summary();
+    if let Some(l) = vision_latency {
+        let line = format!(
+            "camera frame to setpoint: {} frames, median {:.2} ms, p99 {:.2} ms, max {:.2} ms",
+            l.frames, l.p50_ms, l.p99_ms, l.max_ms
+        );
+        tracing::info!(kind = "latency", "{line}");
+        let t = sh.node.autopilot_time_s(t0.elapsed().as_secs_f64());
+        let _ = sh
+            .log
+            .write_record(t.unwrap_or(0.0), &event("latency", line));
+    }
     let report = FlyReport {
         end,
         landing_time_s,
         status,
         link,
         log: opts.log_path.clone(),
+        vision_latency,
     };
     if let Some(w) = sh.vision.take() {
         w.stop();

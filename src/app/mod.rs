@@ -3,5 +3,6 @@
 //! drives is pure: [`crate::node::CompanionNode`].
 
 pub mod fly;
+pub mod latency;
 pub mod signing;
 pub mod transport;

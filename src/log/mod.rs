@@ -112,6 +112,7 @@ impl FlightLog {
             R::Fsm(r) => self.write(topic, t_s, r),
             R::Setpoint(r) => self.write(topic, t_s, r),
             R::Event(r) => self.write(topic, t_s, r),
+            R::Latency(r) => self.write(topic, t_s, r),
         }
     }
 

@@ -21,6 +21,9 @@ pub mod topics {
     pub const SETPOINT: &str = "/control/setpoint";
     /// [`super::EventRecord`]: link, failsafe and operator events.
     pub const EVENT: &str = "/app/event";
+    /// [`super::LatencyRecord`]: one camera frame's time from arrival to the setpoint that used
+    /// it (networked app).
+    pub const LATENCY: &str = "/vision/latency";
 }
 
 /// The autopilot's state estimate.
@@ -110,6 +113,22 @@ pub struct MeasurementRecord {
     pub nis: Option<f64>,
 }
 
+/// One camera frame's latency, from its arrival to the first SET_ATTITUDE_TARGET sent after the
+/// control loop took its measurement (`crate::app::latency`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct LatencyRecord {
+    /// The source's frame counter.
+    pub frame_id: u64,
+    /// Arrival -> the pipeline finished (mailbox wait and detection), ms.
+    pub detect_ms: f64,
+    /// Finished -> the control loop took the measurement, ms.
+    pub handover_ms: f64,
+    /// Taken -> the setpoint that used it was sent, ms.
+    pub control_ms: f64,
+    /// Arrival -> sent, ms.
+    pub total_ms: f64,
+}
+
 /// A state transition.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct FsmRecord {
@@ -172,6 +191,8 @@ pub enum Record {
     Setpoint(SetpointRecord),
     /// [`topics::EVENT`].
     Event(EventRecord),
+    /// [`topics::LATENCY`].
+    Latency(LatencyRecord),
 }
 
 impl Record {
@@ -186,6 +207,7 @@ impl Record {
             Record::Fsm(_) => topics::FSM,
             Record::Setpoint(_) => topics::SETPOINT,
             Record::Event(_) => topics::EVENT,
+            Record::Latency(_) => topics::LATENCY,
         }
     }
 }

@@ -19,7 +19,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TrySendError};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// Capacity of the event channel.
 pub const EVENT_CHANNEL_CAPACITY: usize = 4;
@@ -35,7 +35,8 @@ pub enum TakeError {
 
 #[derive(Debug)]
 struct Slot {
-    latest: Option<Frame>,
+    /// The newest frame and when it was posted (its arrival).
+    latest: Option<(Frame, Instant)>,
     spare: Vec<Frame>,
     closed: bool,
     posted: u64,
@@ -86,10 +87,11 @@ impl Mailbox {
         self.lock().spare.push(frame);
     }
 
-    /// Posts a frame; an unprocessed older frame goes back to the pool (counted).
+    /// Posts a frame, arrived now; an unprocessed older frame goes back to the pool (counted).
     pub fn post(&self, frame: Frame) {
+        let arrived = Instant::now();
         let mut s = self.lock();
-        if let Some(old) = s.latest.replace(frame) {
+        if let Some((old, _)) = s.latest.replace((frame, arrived)) {
             s.spare.push(old);
             s.overwritten += 1;
         }
@@ -104,8 +106,8 @@ impl Mailbox {
         self.cv.notify_all();
     }
 
-    /// The newest frame, waiting at most `timeout`.
-    pub fn take_latest(&self, timeout: Duration) -> Result<Frame, TakeError> {
+    /// The newest frame and its arrival (when it was posted), waiting at most `timeout`.
+    pub fn take_latest(&self, timeout: Duration) -> Result<(Frame, Instant), TakeError> {
         let s = self.lock();
         let (mut s, _) = self
             .cv
@@ -125,11 +127,27 @@ impl Mailbox {
     }
 }
 
+/// When a processed frame arrived and when its detection finished (the shell's monotonic clock:
+/// the frame-to-setpoint latency starts at `arrived`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FrameTiming {
+    /// The source's frame counter.
+    pub frame_id: u64,
+    /// The frame reached the mailbox (the source returned it).
+    pub arrived: Instant,
+    /// The pipeline finished with it.
+    pub detected: Instant,
+}
+
+/// Called by the detection thread after each measured frame's event is sent (e.g. to wake the
+/// control loop so that a measurement is used at once, not at the next periodic tick).
+pub type Waker = Arc<dyn Fn() + Send + Sync>;
+
 /// What the worker reports.
 #[derive(Debug, Clone, PartialEq)]
 pub enum VisionEvent {
-    /// A processed frame (with or without a measurement).
-    Output(Box<VisionOutput>),
+    /// A processed frame (with or without a measurement) and its timing.
+    Output(Box<VisionOutput>, FrameTiming),
     /// The source failed or ended (the capture thread stops unless it is a stall or the
     /// source recovers by itself: [`FrameSource::recovers`]).
     Source(SourceError),
@@ -189,8 +207,19 @@ impl VisionWorker {
     /// handles are not `Send`); its construction error is returned here.
     pub fn spawn(
         params: &Params,
+        source: Box<dyn FrameSource>,
+        clock: Clock,
+    ) -> Result<Self, VisionError> {
+        Self::spawn_with_waker(params, source, clock, None)
+    }
+
+    /// As [`VisionWorker::spawn`], calling `waker` after the event of every frame that gave a
+    /// measurement.
+    pub fn spawn_with_waker(
+        params: &Params,
         mut source: Box<dyn FrameSource>,
         clock: Clock,
+        waker: Option<Waker>,
     ) -> Result<Self, VisionError> {
         let cam = &params.camera;
         let mailbox = Arc::new(Mailbox::new(cam.width_px, cam.height_px, 3));
@@ -235,15 +264,25 @@ impl VisionWorker {
                     );
                     while !stop.load(Ordering::Relaxed) {
                         match mailbox.take_latest(stall) {
-                            Ok(frame) => {
+                            Ok((frame, arrived)) => {
                                 local.copy_from(&poses.lock().unwrap_or_else(|p| p.into_inner()));
                                 pipeline
                                     .set_prior(*prior.lock().unwrap_or_else(|p| p.into_inner()));
                                 let out = pipeline.detect(clock(), &frame, &local);
+                                let timing = FrameTiming {
+                                    frame_id: frame.frame_id,
+                                    arrived,
+                                    detected: Instant::now(),
+                                };
                                 mailbox.recycle(frame);
                                 counters.processed.fetch_add(1, Ordering::Relaxed);
-                                if !send(&tx, VisionEvent::Output(Box::new(out)), &counters) {
+                                let measured = out.measurement.is_some();
+                                let ev = VisionEvent::Output(Box::new(out), timing);
+                                if !send(&tx, ev, &counters) {
                                     break;
+                                }
+                                if let (true, Some(w)) = (measured, waker.as_ref()) {
+                                    w();
                                 }
                             }
                             Err(TakeError::Timeout) => {

@@ -506,6 +506,12 @@ pub fn run_cli(a: DemoArgs) -> Result<bool, String> {
     for t in &o.app.status.transitions {
         println!("  {t}");
     }
+    if let Some(l) = &o.app.vision_latency {
+        println!(
+            "frame to setpoint:     median {:.2} ms, p99 {:.2} ms, max {:.2} ms ({} frames)",
+            l.p50_ms, l.p99_ms, l.max_ms, l.frames
+        );
+    }
     println!("log:                   {}", o.log.display());
     if let Some(p) = &o.plot {
         println!("plot:                  {}", p.display());

@@ -10,5 +10,6 @@
 pub mod bench;
 pub mod campaign;
 pub mod demo;
+pub mod latency_bench;
 pub mod px4;
 pub mod vision_bench;

@@ -4,7 +4,7 @@
 //! flight binary itself (`dynland`, crate `dynland`) carries no simulator.
 
 use clap::{Parser, Subcommand};
-use dynland_tools::{bench, campaign, demo, vision_bench};
+use dynland_tools::{bench, campaign, demo, latency_bench, vision_bench};
 
 use std::process::ExitCode;
 
@@ -48,6 +48,8 @@ enum BenchCommand {
     },
     /// Detection + PnP time per frame on the standard rendered 640x480 set.
     Vision(vision_bench::BenchVisionArgs),
+    /// The networked app's camera frame to setpoint latency, on the bundled demo's flights.
+    Latency(latency_bench::BenchLatencyArgs),
 }
 
 fn exit_with(r: Result<bool, String>) -> ExitCode {
@@ -79,6 +81,9 @@ fn main() -> ExitCode {
         Some(Command::Bench {
             what: BenchCommand::Vision(a),
         }) => exit_with(vision_bench::run_bench_vision(a).map(|()| true)),
+        Some(Command::Bench {
+            what: BenchCommand::Latency(a),
+        }) => exit_with(latency_bench::run_cli(a).map(|()| true)),
         Some(Command::Vision(cmd)) => exit_with(vision_bench::run_vision(cmd).map(|()| true)),
         Some(Command::Campaign(a)) => exit_with(campaign::run_cli(a).map(|()| true)),
     }

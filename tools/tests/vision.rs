@@ -415,7 +415,7 @@ fn worker_latest_frame_wins_and_reports_measurements_then_end() {
     let deadline = Instant::now() + Duration::from_secs(20);
     while Instant::now() < deadline && !ended {
         match w.recv_timeout(Duration::from_millis(500)) {
-            Some(VisionEvent::Output(o)) => {
+            Some(VisionEvent::Output(o, _)) => {
                 if let Some(m) = o.measurement {
                     measured += 1;
                     assert!((m.p_ne_m - f.platform_p_ned_m.xy()).norm() < 0.01);
