@@ -352,10 +352,12 @@ impl Planner {
     /// beyond `min_time_switch_distance_m`) stretches it to
     /// max(horizon_steps, ceil(min_jerk_time_factor N), d' / (c dt)) with d' the distance to go
     /// in the moving frame and c `search_cruise_speed_mps` or `landing_approach_speed_mps` (a
-    /// cap on the mean approach speed relative to the platform); minimum time solves at N and, when the discretisation or the
-    /// platform's turn makes N infeasible, at N + 1, ... (at most [`MIN_TIME_EXTRA_STEPS`]
-    /// more), then galloping to `max_steps` (an axis that must overshoot and come back needs
-    /// more than the bound sees). An infeasible minimum-jerk horizon falls back to minimum time.
+    /// cap on the mean approach speed relative to the platform); minimum time searches from N
+    /// up (galloping, then bisecting, to at most `max_steps`: the platform's turn, or an axis
+    /// that must overshoot and come back, needs more than the bound sees) for the smallest
+    /// feasible horizon, certified against its predecessor
+    /// ([`TrajectorySolver::solve_min_time_into`]). An infeasible minimum-jerk horizon falls
+    /// back to minimum time.
     /// Returns the info and whether the result sits in `fallback_candidate` (never, here).
     #[allow(clippy::type_complexity)]
     fn plan_to_platform(
@@ -464,41 +466,31 @@ impl Planner {
         let mut as_min_time = !min_jerk;
         if r.is_err() {
             // Minimum time (or the stretched minimum-jerk horizon was infeasible: feasibility
-            // is not monotone in N): the smallest feasible N from the relative-frame bound up.
-            as_min_time = true;
-            steps = n_mt.clamp(2, p.max_steps);
-            if steps == first {
-                steps += 1;
-            }
-            let last = (n_mt + MIN_TIME_EXTRA_STEPS).min(p.max_steps);
-            while steps <= last {
-                let (r2, t2) = attempt(self, steps, &mut tally);
-                r = r2;
-                target = t2;
-                if r.is_ok() {
-                    break;
-                }
-                steps += 1;
-            }
-            // None within the extra steps: the relative-frame bound is per axis and ignores the
+            // is not monotone in N): the smallest feasible N from the relative-frame bound up,
+            // each N against the target predicted for itself, certified against N − 1
+            // (`TrajectorySolver::solve_min_time_into`). The bound is per axis and ignores the
             // overshoot an axis needs when it starts too fast towards its end (a descent met
-            // 8 cm above the touchdown point at 0.35 m/s needs 13 steps where the bound says
-            // 6); gallop on (2, 4, 8, … steps further) to the longest horizon.
-            let mut gap = 2;
-            while r.is_err() && steps < p.max_steps {
-                steps = (last + gap).min(p.max_steps);
-                let (r2, t2) = attempt(self, steps, &mut tally);
-                r = r2;
-                target = t2;
-                gap *= 2;
-            }
-        }
-        if r.is_err() && steps >= p.max_steps {
-            // The search reached the longest horizon without a feasible one.
-            r = Err(PlanFailure::NoFeasibleHorizon {
-                lower_bound_steps: n_mt.min(p.max_steps + 1),
-                max_steps: p.max_steps,
-            });
+            // 8 cm above the touchdown point at 0.35 m/s needs 13 steps where it says 6): the
+            // search gallops up from it.
+            as_min_time = true;
+            let lb = n_mt.clamp(2, p.max_steps);
+            let guess = if lb == first && lb < p.max_steps {
+                lb + 1
+            } else {
+                lb
+            };
+            let r2 = self.solver.solve_min_time_into(
+                x0,
+                &|n| target_at(n as f64 * dt),
+                lb,
+                guess,
+                now_s,
+                &mut self.candidate,
+            );
+            tally(&r2, &self.solver);
+            steps = r2.as_ref().map_or(p.max_steps, |i| i.steps);
+            target = target_at(steps as f64 * dt);
+            r = r2;
         }
         let mut result = r.map(|mut info| {
             if as_min_time {
@@ -514,10 +506,6 @@ impl Planner {
         (result, target, lead, 0.0)
     }
 }
-
-/// Landing at minimum time: horizons tried one by one beyond the relative-frame Ruckig bound;
-/// past them the search gallops on (2, 4, 8, … steps further) to `planner.max_steps`.
-pub const MIN_TIME_EXTRA_STEPS: usize = 6;
 
 #[cfg(test)]
 mod tests;

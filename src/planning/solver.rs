@@ -517,14 +517,72 @@ impl TrajectorySolver {
                 let guess = ruckig_steps.or(steps_hint).unwrap_or_else(|| {
                     self.steps_ceil(lb_t + self.limits.a_max_mps2 / self.limits.j_max_mps3)
                 });
-                self.min_time_search(x0, xf, lower_bound_steps, guess, &mut order)?
+                self.min_time_search(x0, &|_| *xf, lower_bound_steps, guess, &mut order)?
             }
         };
+        self.finish(
+            x0,
+            xf,
+            steps,
+            objective,
+            lower_bound_steps,
+            &order,
+            t0_s,
+            out,
+        )
+    }
+
+    /// Minimum time to a moving target, as the flight replans: the smallest N >= `lb` whose
+    /// problem to `xf_at(N)` (the target predicted for that horizon) is feasible, searched from
+    /// `guess` ([`Self::min_time_search`]: galloping, then bisecting). The result is certified
+    /// against its predecessor: N = `lb`, or N − 1 was solved and is infeasible. With `lb` a
+    /// proven lower bound (Ruckig's time-optimal duration of the same bounds in the frame
+    /// moving with a platform that drives straight at constant speed: a discrete plan, jerk
+    /// held over each step and acceleration linear between the bounded knots, is a continuous
+    /// trajectory within those bounds, so it cannot be shorter) N is the smallest feasible
+    /// horizon whenever feasibility has no gap between `lb` and N.
+    #[allow(clippy::too_many_arguments)]
+    pub fn solve_min_time_into(
+        &mut self,
+        x0: &KinematicState,
+        xf_at: &dyn Fn(usize) -> KinematicState,
+        lb: usize,
+        guess: usize,
+        t0_s: f64,
+        out: &mut Trajectory,
+    ) -> Result<SolveInfo, PlanFailure> {
+        let lb = lb.max(2);
+        let guess_xf = xf_at(guess.clamp(lb, self.max_steps.max(lb)));
+        self.validate(x0, &guess_xf)?;
+        self.qp_solves = 0;
+        self.iterations = 0;
+        self.closed_form_axes = 0;
+        self.best_steps = 0;
+        let lb_axis: [f64; 3] =
+            [0, 1, 2].map(|i| axis_lower_bound_s(&axis_boundary(x0, &guess_xf, i), &self.limits));
+        let mut order = [0usize, 1, 2];
+        order.sort_by(|&a, &b| lb_axis[b].total_cmp(&lb_axis[a]));
+        let steps = self.min_time_search(x0, xf_at, lb, guess, &mut order)?;
+        let xf = xf_at(steps);
+        self.finish(x0, &xf, steps, Objective::MinTime, lb, &order, t0_s, out)
+    }
+
+    /// The plan of the search's result `steps` into `out`, and its info.
+    #[allow(clippy::too_many_arguments)]
+    fn finish(
+        &mut self,
+        x0: &KinematicState,
+        xf: &KinematicState,
+        steps: usize,
+        objective: Objective,
+        lower_bound_steps: usize,
+        order: &[usize; 3],
+        t0_s: f64,
+        out: &mut Trajectory,
+    ) -> Result<SolveInfo, PlanFailure> {
         if self.best_steps != steps {
             // The search's last feasible evaluation is its result; re-solve defensively if not.
-            if let Feasibility::Infeasible { axis, detail } =
-                self.evaluate(x0, xf, steps, &order)?
-            {
+            if let Feasibility::Infeasible { axis, detail } = self.evaluate(x0, xf, steps, order)? {
                 return Err(PlanFailure::Infeasible {
                     steps,
                     axis,
@@ -571,7 +629,9 @@ impl TrajectorySolver {
     }
 
     /// Smallest N in [lb, max_steps] that is feasible with N − 1 infeasible (or N = lb), found
-    /// from `guess` by galloping (steps 1, 2, 4, …) towards the boundary and bisecting.
+    /// from `guess` by galloping (steps 1, 2, 4, …) towards the boundary and bisecting. Each N is
+    /// solved against its own final state `xf_at(N)` (a moving target predicted for that
+    /// horizon; a fixed one returns the same state for every N).
     ///
     /// Feasibility in N is not monotone in general (with a moving final state the feasible
     /// durations can have gaps, like Ruckig's blocked intervals); the result is certified only
@@ -579,7 +639,7 @@ impl TrajectorySolver {
     fn min_time_search(
         &mut self,
         x0: &KinematicState,
-        xf: &KinematicState,
+        xf_at: &dyn Fn(usize) -> KinematicState,
         lb: usize,
         guess: usize,
         order: &mut [usize; 3],
@@ -595,7 +655,9 @@ impl TrajectorySolver {
         let guess = guess.clamp(lb, max);
         let feasible =
             |s: &mut Self, n: usize, order: &mut [usize; 3]| -> Result<bool, PlanFailure> {
-                match s.evaluate(x0, xf, n, order)? {
+                let xf = xf_at(n);
+                s.validate(x0, &xf)?;
+                match s.evaluate(x0, &xf, n, order)? {
                     Feasibility::Feasible => Ok(true),
                     Feasibility::Infeasible { axis, .. } => {
                         // Check the axis that failed first next time.

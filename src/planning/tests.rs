@@ -852,3 +852,105 @@ fn given_a_descent_met_too_fast_above_the_touchdown_point_when_replanned_then_a_
     let end = traj.final_state().expect("end");
     assert!((end.p_ned_m - out.target.p_ned_m).amax() <= TERMINAL_ABS_TOL);
 }
+
+/// Given random near-deck Landing states (within `min_time_switch_distance_m` of the touchdown
+/// point, random velocities and accelerations) behind random platforms (0-8 m/s, turning up to
+/// 6 deg/s), when the flight's planner replans, then the plan is minimum time and certified:
+/// its N is the search's lower bound, or the problem at N − 1 (to the target predicted for N − 1
+/// steps) is infeasible; and for a platform driving straight N is never below Ruckig's duration
+/// of the relative-frame problem (the discrete plan is a continuous trajectory within the same
+/// bounds).
+#[test]
+fn given_near_deck_landings_when_replanned_then_the_min_time_horizon_is_certified() {
+    let p = params();
+    let mut rng = ChaCha8Rng::seed_from_u64(17);
+    let mut planner = Planner::new(&p).expect("planner");
+    let mut check = solver();
+    let (mut at_bound, mut pred_infeasible) = (0, 0);
+    for k in 0..120 {
+        let straight = k % 2 == 0;
+        let pf = PlatformState {
+            p_ne_m: Vector2::new(rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0)),
+            speed_mps: rng.random_range(0.0..8.0),
+            heading_rad: rng.random_range(-3.0..3.0),
+            yaw_rate_radps: if straight {
+                0.0
+            } else {
+                rng.random_range(-6.0f64..6.0).to_radians()
+            },
+        };
+        let deck = 0.4;
+        let td = landing_target(&p, &pf, deck, 0.0);
+        let r = p.min_time_switch_distance_m * rng.random_range(0.0..0.95);
+        let dir = Vector3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..0.0),
+        )
+        .normalize();
+        let v_p = Vector3::new(pf.v_ne_mps().x, pf.v_ne_mps().y, 0.0);
+        let uav = KinematicState {
+            p_ned_m: td.p_ned_m + dir * r,
+            v_ned_mps: v_p
+                + Vector3::new(
+                    rng.random_range(-0.6..0.6),
+                    rng.random_range(-0.6..0.6),
+                    rng.random_range(-0.3..0.3),
+                ),
+            a_ned_mps2: Vector3::new(
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-1.0..1.0),
+            ),
+        };
+        let inp = PlanInput {
+            mode: PlanMode::Landing,
+            uav,
+            platform: pf,
+            deck_height_m: deck,
+            deck_height_sigma_m: 0.01,
+        };
+        planner.reset();
+        let out = planner.update(0.0, &inp);
+        assert!(out.replanned, "problem {k}: {:?}", out.status);
+        assert_eq!(
+            out.status.objective,
+            Some(Objective::MinTime),
+            "problem {k}"
+        );
+        let n = out.status.steps;
+        let target = |steps: usize| landing_target(&p, &pf, deck, p.latency_s + steps as f64 * DT);
+        let end = out.trajectory.expect("plan").final_state().expect("end");
+        assert!((end.p_ned_m - target(n).p_ned_m).amax() <= TERMINAL_ABS_TOL);
+        // The relative-frame bound the search started from.
+        let xf_rel = {
+            let x = target(0);
+            KinematicState {
+                v_ned_mps: x.v_ned_mps - v_p,
+                ..x
+            }
+        };
+        let mut x0 = uav;
+        x0.a_ned_mps2 = x0.a_ned_mps2.map(|a| a.clamp(-p.a_max_mps2, p.a_max_mps2));
+        let x0_rel = KinematicState {
+            v_ned_mps: x0.v_ned_mps - v_p,
+            ..x0
+        };
+        let t_r = ruckig_duration_s(&x0_rel, &xf_rel);
+        let lb = ((t_r / DT - 1e-6).ceil() as usize).max(2);
+        if straight {
+            assert!(n >= lb, "problem {k}: N = {n} below Ruckig's {lb}");
+        }
+        if n == lb {
+            at_bound += 1;
+        } else {
+            let feasible = check
+                .is_feasible(&x0, &target(n - 1), n - 1)
+                .expect("check");
+            assert!(!feasible, "problem {k}: N = {n} but N - 1 is feasible");
+            pred_infeasible += 1;
+        }
+    }
+    eprintln!("certified: {at_bound} at the bound, {pred_infeasible} with N - 1 infeasible");
+    assert!(at_bound > 0 && pred_infeasible > 0);
+}

@@ -7,7 +7,8 @@ use std::time::Instant;
 
 use dynland::estimation::PlatformState;
 use dynland::planning::{
-    KinematicState, Objective, PlanInput, PlanMode, Planner, Trajectory, TrajectorySolver,
+    landing_target, KinematicState, Objective, PlanInput, PlanMode, Planner, Trajectory,
+    TrajectorySolver,
 };
 use dynland::Params;
 use nalgebra::Vector2;
@@ -137,6 +138,117 @@ pub struct PlannerBench {
     pub planner_update_landing_p99_us: f64,
     /// Failed `Planner::update` calls in that scenario.
     pub planner_update_failures: usize,
+    /// The flight's minimum-time path: `Planner::update` in Landing within
+    /// `min_time_switch_distance_m` of the touchdown point (seeded states behind platforms at
+    /// 0-8 m/s turning up to 6 deg/s: target prediction per horizon, relative-frame Ruckig bound,
+    /// the certified search), median, µs.
+    pub flight_min_time_p50_us: f64,
+    /// Same, 99th percentile (all samples), µs.
+    pub flight_min_time_p99_us: f64,
+    /// Same, best of the repeats per problem, 99th percentile over problems, µs.
+    pub flight_min_time_best_p99_us: f64,
+    /// Ruckig alone on the same problems (the relative-frame time-optimal duration the search
+    /// starts from), median, µs.
+    pub flight_ruckig_p50_us: f64,
+    /// The flight path's median time over Ruckig's, same problems, same run.
+    pub flight_time_over_ruckig: f64,
+    /// Median N dt / T_ruckig (relative frame) of the flight's plans.
+    pub flight_vs_ruckig_ratio: f64,
+    /// Mean single-axis Clarabel QPs per flight min-time replan.
+    pub flight_qp_solves_mean: f64,
+    /// Flight replans that were not minimum time or failed (should be 0).
+    pub flight_failures: usize,
+}
+
+/// The flight's minimum-time replans (see [`PlannerBench::flight_min_time_p50_us`]): per
+/// problem `repeats` timed `Planner::update` calls (after a reset each) and Ruckig's duration
+/// of the relative-frame problem, timed the same way. Returns (update µs, best-of-repeats µs,
+/// Ruckig µs, N dt / T_r, QPs, failures).
+#[allow(clippy::type_complexity)]
+fn flight_min_time(
+    params: &Params,
+    problems: usize,
+    seed: u64,
+    repeats: usize,
+) -> Result<(Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, u64, usize), String> {
+    let p = &params.planner;
+    let mut planner = Planner::new(p).map_err(|e| e.to_string())?;
+    for n in 2..=p.max_steps {
+        planner.solver_mut().prepare(n).map_err(|e| e.to_string())?;
+    }
+    let mut rng = SplitMix64(seed ^ 0xF117);
+    let (mut upd, mut best, mut ruck, mut ratios) = (vec![], vec![], vec![], vec![]);
+    let (mut qps, mut failures) = (0u64, 0usize);
+    let deck = 0.4;
+    for k in 0..problems {
+        let pf = PlatformState {
+            p_ne_m: Vector2::new(rng.sym(5.0), rng.sym(5.0)),
+            speed_mps: 4.0 + rng.sym(4.0),
+            heading_rad: rng.sym(3.0),
+            yaw_rate_radps: if k % 2 == 0 {
+                0.0
+            } else {
+                rng.sym(6f64.to_radians())
+            },
+        };
+        let td = landing_target(p, &pf, deck, 0.0);
+        let dir = Vector3::new(rng.sym(1.0), rng.sym(1.0), -rng.sym(1.0).abs()).normalize();
+        let r = p.min_time_switch_distance_m * 0.5 * (1.0 + rng.sym(0.9));
+        let v_p = Vector3::new(pf.v_ne_mps().x, pf.v_ne_mps().y, 0.0);
+        let uav = KinematicState {
+            p_ned_m: td.p_ned_m + dir * r,
+            v_ned_mps: v_p + Vector3::new(rng.sym(0.6), rng.sym(0.6), rng.sym(0.3)),
+            a_ned_mps2: Vector3::new(rng.sym(2.0), rng.sym(2.0), rng.sym(1.0)),
+        };
+        let input = PlanInput {
+            mode: PlanMode::Landing,
+            uav,
+            platform: pf,
+            deck_height_m: deck,
+            deck_height_sigma_m: 0.01,
+        };
+        let mut b = f64::INFINITY;
+        let mut steps = None;
+        for _ in 0..repeats {
+            planner.reset();
+            let t = Instant::now();
+            let out = planner.update(0.0, &input);
+            let us = t.elapsed().as_secs_f64() * 1e6;
+            upd.push(us);
+            b = b.min(us);
+            if out.replanned && out.status.objective == Some(Objective::MinTime) {
+                steps = Some(out.status.steps);
+                qps += u64::from(out.status.qp_solves);
+            }
+        }
+        best.push(b);
+        let Some(n) = steps else {
+            failures += 1;
+            continue;
+        };
+        // Ruckig on the same problem, as the search's bound sees it.
+        let mut x0 = uav;
+        x0.a_ned_mps2 = x0.a_ned_mps2.map(|a| a.clamp(-p.a_max_mps2, p.a_max_mps2));
+        let x0_rel = KinematicState {
+            v_ned_mps: x0.v_ned_mps - v_p,
+            ..x0
+        };
+        let xf = landing_target(p, &pf, deck, p.latency_s);
+        let xf_rel = KinematicState {
+            v_ned_mps: xf.v_ned_mps - v_p,
+            ..xf
+        };
+        let mut tr = None;
+        for _ in 0..repeats {
+            let t = Instant::now();
+            tr = ruckig_duration_s(&x0_rel, &xf_rel, p.a_max_mps2, p.j_max_mps3, p.dt_s);
+            ruck.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+        if let Some(tr) = tr {
+            ratios.push(n as f64 * p.dt_s / tr);
+        }
+    }
+    Ok((upd, best, ruck, ratios, qps, failures))
 }
 
 /// Closed-loop-free replay of the paper's moving experiment (quad at (−1.5, 2.7, −0.9) m NED,
@@ -329,6 +441,15 @@ pub fn run(problems: usize, seed: u64) -> Result<PlannerBench, String> {
             .collect(),
     );
     let (search_us, landing_us, update_failures) = planner_scenario(&params)?;
+    let (fl_us, fl_best, fl_ruckig, fl_ratios, fl_qps, fl_failures) =
+        flight_min_time(&params, problems, seed, repeats)?;
+    let (fl_us, fl_best, fl_ruckig, fl_ratios) = (
+        sorted(fl_us),
+        sorted(fl_best),
+        sorted(fl_ruckig),
+        sorted(fl_ratios),
+    );
+    let fl_ok = (problems - fl_failures).max(1) * repeats;
     let mj = sorted(mj_us);
     let mt = sorted(mt_us);
     let wm = sorted(warm_us);
@@ -365,6 +486,14 @@ pub fn run(problems: usize, seed: u64) -> Result<PlannerBench, String> {
         planner_update_landing_p50_us: quantile(&landing_us, 0.5),
         planner_update_landing_p99_us: quantile(&landing_us, 0.99),
         planner_update_failures: update_failures,
+        flight_min_time_p50_us: quantile(&fl_us, 0.5),
+        flight_min_time_p99_us: quantile(&fl_us, 0.99),
+        flight_min_time_best_p99_us: quantile(&fl_best, 0.99),
+        flight_ruckig_p50_us: quantile(&fl_ruckig, 0.5),
+        flight_time_over_ruckig: quantile(&fl_us, 0.5) / quantile(&fl_ruckig, 0.5),
+        flight_vs_ruckig_ratio: quantile(&fl_ratios, 0.5),
+        flight_qp_solves_mean: fl_qps as f64 / fl_ok as f64,
+        flight_failures: fl_failures,
     })
 }
 
@@ -422,6 +551,21 @@ pub fn print_table(b: &PlannerBench) {
     println!(
         "Planner::update failures in the scenario: {}",
         b.planner_update_failures
+    );
+    println!(
+        "{:<44} {:>10.1} {:>10.1}",
+        "flight min time: Planner::update by the deck",
+        b.flight_min_time_p50_us,
+        b.flight_min_time_p99_us
+    );
+    println!(
+        "  best of 5 per problem p99 {:.1} us; Ruckig alone p50 {:.1} us (flight / Ruckig {:.1}x); N dt / T_ruckig median {:.4}; QPs {:.2}; failures {}",
+        b.flight_min_time_best_p99_us,
+        b.flight_ruckig_p50_us,
+        b.flight_time_over_ruckig,
+        b.flight_vs_ruckig_ratio,
+        b.flight_qp_solves_mean,
+        b.flight_failures
     );
     println!("1-min load average at the end: {:.2}", b.load_average_1min);
     println!(
