@@ -158,6 +158,136 @@ pub struct PlannerBench {
     pub flight_qp_solves_mean: f64,
     /// Flight replans that were not minimum time or failed (should be 0).
     pub flight_failures: usize,
+    /// The three axis QPs of each flight plan's final horizon N (the one the search kept),
+    /// solved by Clarabel as the flight does (built once per N, updated; closed form off),
+    /// median, µs.
+    pub flight_final_qps_clarabel_p50_us: f64,
+    /// Same QPs by OSQP (built once per N, updated; eps 1e-7, polished), median, µs.
+    pub flight_final_qps_osqp_p50_us: f64,
+    /// Clarabel's median over OSQP's, same problems, same run.
+    pub flight_clarabel_over_osqp: f64,
+}
+
+/// OSQP problems, one per horizon N, built on first use and updated per solve.
+struct OsqpCache {
+    by_steps: Vec<Option<osqp::Problem>>,
+    settings: osqp::Settings,
+}
+
+impl OsqpCache {
+    fn new(max_steps: usize) -> Self {
+        Self {
+            by_steps: (0..=max_steps).map(|_| None).collect(),
+            settings: osqp::Settings::default()
+                .verbose(false)
+                .eps_abs(1e-7)
+                .eps_rel(1e-7)
+                .polish(true)
+                .max_iter(100_000),
+        }
+    }
+
+    /// Solves the three axis QPs of eq. 1 at `steps` from `x0` to `xf`; true when all solved.
+    fn solve3(
+        &mut self,
+        pl: &dynland::params::PlannerParams,
+        steps: usize,
+        x0: &KinematicState,
+        xf: &KinematicState,
+    ) -> Result<bool, String> {
+        use std::borrow::Cow;
+        // Clarabel's CSC matrix (planning::qp's type) as OSQP's.
+        macro_rules! csc {
+            ($m:expr) => {
+                osqp::CscMatrix {
+                    nrows: $m.m,
+                    ncols: $m.n,
+                    indptr: Cow::Owned($m.colptr.clone()),
+                    indices: Cow::Owned($m.rowval.clone()),
+                    data: Cow::Owned($m.nzval.clone()),
+                }
+            };
+        }
+        let mut all = true;
+        for i in 0..3 {
+            let d = dynland::planning::qp::axis_qp_data(
+                steps,
+                pl.dt_s,
+                pl.a_max_mps2,
+                pl.j_max_mps3,
+                [
+                    x0.p_ned_m[i],
+                    x0.v_ned_mps[i],
+                    x0.a_ned_mps2[i],
+                    xf.p_ned_m[i],
+                    xf.v_ned_mps[i],
+                    xf.a_ned_mps2[i],
+                ],
+            )?;
+            let l: Vec<f64> = (0..d.b.len())
+                .map(|r| {
+                    if r < d.n_eq {
+                        d.b[r]
+                    } else {
+                        f64::NEG_INFINITY
+                    }
+                })
+                .collect();
+            let slot = self
+                .by_steps
+                .get_mut(steps)
+                .ok_or_else(|| format!("horizon {steps} beyond the cache"))?;
+            let prob = match slot {
+                Some(p) => {
+                    p.update_lin_cost(&d.q);
+                    p.update_bounds(&l, &d.b);
+                    p
+                }
+                None => slot.insert(
+                    osqp::Problem::new(csc!(d.p), &d.q, csc!(d.a), &l, &d.b, &self.settings)
+                        .map_err(|e| format!("OSQP setup: {e:?}"))?,
+                ),
+            };
+            all &= prob.solve().solution().is_some();
+        }
+        Ok(all)
+    }
+}
+
+/// Times the final-horizon QPs of the flight's plans with Clarabel (as the flight solves them)
+/// and with OSQP: (Clarabel µs, OSQP µs) per problem and repeat.
+fn final_qps_clarabel_vs_osqp(
+    params: &Params,
+    finals: &[(KinematicState, KinematicState, usize)],
+    repeats: usize,
+) -> Result<(Vec<f64>, Vec<f64>), String> {
+    let p = &params.planner;
+    let mut solver = TrajectorySolver::new(p.dt_s, p.a_max_mps2, p.j_max_mps3, p.max_steps)
+        .map_err(|e| e.to_string())?;
+    solver.set_closed_form_shortcut(false);
+    let mut osqp = OsqpCache::new(p.max_steps);
+    for (x0, xf, n) in finals {
+        // First use (setup) out of the timings, for both.
+        solver.prepare(*n).map_err(|e| e.to_string())?;
+        osqp.solve3(p, *n, x0, xf)?;
+    }
+    let (mut c_us, mut o_us) = (vec![], vec![]);
+    for _ in 0..repeats {
+        for (x0, xf, n) in finals {
+            let t = Instant::now();
+            let ok = solver.is_feasible(x0, xf, *n).map_err(|e| e.to_string())?;
+            c_us.push(t.elapsed().as_secs_f64() * 1e6);
+            let t = Instant::now();
+            let ok_o = osqp.solve3(p, *n, x0, xf)?;
+            o_us.push(t.elapsed().as_secs_f64() * 1e6);
+            if !ok || !ok_o {
+                return Err(format!(
+                    "a flight plan's final QPs at N = {n}: Clarabel {ok}, OSQP {ok_o}"
+                ));
+            }
+        }
+    }
+    Ok((c_us, o_us))
 }
 
 /// The flight's minimum-time replans (see [`PlannerBench::flight_min_time_p50_us`]): per
@@ -170,6 +300,7 @@ fn flight_min_time(
     problems: usize,
     seed: u64,
     repeats: usize,
+    finals: &mut Vec<(KinematicState, KinematicState, usize)>,
 ) -> Result<(Vec<f64>, Vec<f64>, Vec<f64>, Vec<f64>, u64, usize), String> {
     let p = &params.planner;
     let mut planner = Planner::new(p).map_err(|e| e.to_string())?;
@@ -180,6 +311,7 @@ fn flight_min_time(
     let (mut upd, mut best, mut ruck, mut ratios) = (vec![], vec![], vec![], vec![]);
     let (mut qps, mut failures) = (0u64, 0usize);
     let deck = 0.4;
+    finals.clear();
     for k in 0..problems {
         let pf = PlatformState {
             p_ne_m: Vector2::new(rng.sym(5.0), rng.sym(5.0)),
@@ -247,6 +379,11 @@ fn flight_min_time(
         if let Some(tr) = tr {
             ratios.push(n as f64 * p.dt_s / tr);
         }
+        finals.push((
+            x0,
+            landing_target(p, &pf, deck, p.latency_s + n as f64 * p.dt_s),
+            n,
+        ));
     }
     Ok((upd, best, ruck, ratios, qps, failures))
 }
@@ -441,8 +578,11 @@ pub fn run(problems: usize, seed: u64) -> Result<PlannerBench, String> {
             .collect(),
     );
     let (search_us, landing_us, update_failures) = planner_scenario(&params)?;
+    let mut finals = Vec::with_capacity(problems);
     let (fl_us, fl_best, fl_ruckig, fl_ratios, fl_qps, fl_failures) =
-        flight_min_time(&params, problems, seed, repeats)?;
+        flight_min_time(&params, problems, seed, repeats, &mut finals)?;
+    let (cl_us, os_us) = final_qps_clarabel_vs_osqp(&params, &finals, repeats)?;
+    let (cl_us, os_us) = (sorted(cl_us), sorted(os_us));
     let (fl_us, fl_best, fl_ruckig, fl_ratios) = (
         sorted(fl_us),
         sorted(fl_best),
@@ -494,6 +634,9 @@ pub fn run(problems: usize, seed: u64) -> Result<PlannerBench, String> {
         flight_vs_ruckig_ratio: quantile(&fl_ratios, 0.5),
         flight_qp_solves_mean: fl_qps as f64 / fl_ok as f64,
         flight_failures: fl_failures,
+        flight_final_qps_clarabel_p50_us: quantile(&cl_us, 0.5),
+        flight_final_qps_osqp_p50_us: quantile(&os_us, 0.5),
+        flight_clarabel_over_osqp: quantile(&cl_us, 0.5) / quantile(&os_us, 0.5),
     })
 }
 
@@ -566,6 +709,12 @@ pub fn print_table(b: &PlannerBench) {
         b.flight_vs_ruckig_ratio,
         b.flight_qp_solves_mean,
         b.flight_failures
+    );
+    println!(
+        "  its final-N QPs (3 axes): Clarabel p50 {:.1} us, OSQP p50 {:.1} us (Clarabel / OSQP {:.2})",
+        b.flight_final_qps_clarabel_p50_us,
+        b.flight_final_qps_osqp_p50_us,
+        b.flight_clarabel_over_osqp
     );
     println!("1-min load average at the end: {:.2}", b.load_average_1min);
     println!(
