@@ -94,6 +94,17 @@ impl fmt::Display for LandingStrategy {
     }
 }
 
+/// The objective of the Search plans (the rendezvous behind the platform).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SearchObjective {
+    /// Minimum jerk over a horizon stretched to `planner.search_cruise_speed_mps` (a smooth,
+    /// capped approach).
+    MinJerk,
+    /// Minimum time (the paper's MPC objective): the smallest feasible horizon, no speed cap.
+    MinTime,
+}
+
 /// Which sliding controller is used (paper II-C and its baseline).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -263,6 +274,8 @@ pub struct PlannerParams {
     /// Search: mean approach speed relative to the moving rendezvous point (the Search horizon
     /// is at least the distance to go in the platform's frame over this speed), m/s.
     pub search_cruise_speed_mps: f64,
+    /// Search: `min_jerk` (capped by `search_cruise_speed_mps`) or `min_time` (the paper's).
+    pub search_objective: SearchObjective,
     /// Landing, minimum jerk: mean approach speed relative to the platform (the horizon is at
     /// least the distance to go in the platform's frame over this speed), m/s.
     pub landing_approach_speed_mps: f64,

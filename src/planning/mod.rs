@@ -83,7 +83,7 @@ pub use targets::{hover_target, landing_target, search_target, DeckBox};
 pub use trajectory::{KinematicState, Trajectory, TrajectorySample};
 
 use crate::estimation::PlatformState;
-use crate::params::PlannerParams;
+use crate::params::{PlannerParams, SearchObjective};
 
 /// Errors from building a [`Planner`] (solver setup). The parameters' ranges are checked in one
 /// place, [`Params::validate`](crate::params::Params::validate), before the planner sees them.
@@ -390,7 +390,8 @@ impl Planner {
         };
         let xf_lat = target_at(0.0);
         let min_jerk = match mode {
-            PlanMode::Search | PlanMode::Hover | PlanMode::Descend => true,
+            PlanMode::Search => p.search_objective == SearchObjective::MinJerk,
+            PlanMode::Hover | PlanMode::Descend => true,
             // The switch uses the UAV-tag distance d of eq. 1 now (touchdown point not
             // predicted).
             PlanMode::Landing => {

@@ -954,3 +954,28 @@ fn given_near_deck_landings_when_replanned_then_the_min_time_horizon_is_certifie
     eprintln!("certified: {at_bound} at the bound, {pred_infeasible} with N - 1 infeasible");
     assert!(at_bound > 0 && pred_infeasible > 0);
 }
+
+/// Given the paper's moving start, when Search is planned with `planner.search_objective`
+/// `min_time` and with the shipped `min_jerk`, then the first is a minimum-time plan no longer
+/// than the second, which is minimum jerk over the horizon its cruise speed stretches.
+#[test]
+fn given_search_when_the_objective_is_min_time_then_the_plan_is_the_shortest() {
+    let uav = KinematicState::at_rest(Vector3::new(-1.5, 2.7, -0.9));
+    let mut p = params();
+    assert_eq!(p.search_objective, crate::params::SearchObjective::MinJerk);
+    let mut mj = Planner::new(&p).expect("planner");
+    let out = mj.update(0.0, &input(PlanMode::Search, uav));
+    assert_eq!(
+        out.status.objective,
+        Some(Objective::MinJerk {
+            steps: out.status.steps
+        })
+    );
+    let n_mj = out.status.steps;
+    p.search_objective = crate::params::SearchObjective::MinTime;
+    let mut mt = Planner::new(&p).expect("planner");
+    let out = mt.update(0.0, &input(PlanMode::Search, uav));
+    assert!(out.replanned, "{:?}", out.status);
+    assert_eq!(out.status.objective, Some(Objective::MinTime));
+    assert!(out.status.steps < n_mj, "{} vs {n_mj}", out.status.steps);
+}
