@@ -186,7 +186,7 @@ fn demo(args: &[String]) -> Result<(), String> {
 }
 
 /// The campaigns of the report: (label, scenario, params, extra arguments).
-const REPORT_RUNS: [(&str, &str, &str, &[&str]); 7] = [
+const REPORT_RUNS: [(&str, &str, &str, &[&str]); 8] = [
     (
         "static-turbulent",
         "static",
@@ -229,6 +229,12 @@ const REPORT_RUNS: [(&str, &str, &str, &[&str]); 7] = [
         "params/truck.toml",
         &["--controller", "turbulent"],
     ),
+    (
+        "badgps-turbulent",
+        "badgps",
+        "params/badgps.toml",
+        &["--controller", "turbulent"],
+    ),
 ];
 
 fn report(seeds: Option<&str>) -> Result<(), String> {
@@ -251,7 +257,8 @@ fn report(seeds: Option<&str>) -> Result<(), String> {
         let mut c = Command::new(&bin);
         c.args(["campaign", "--scenario", scenario, "--params", params])
             .args(extra)
-            .args(["--seeds", &format!("0..{n}"), "--out"])
+            // Held-out seeds: those below 1000 are the tuning set.
+            .args(["--seeds", &format!("1000..{}", 1000 + n), "--out"])
             .arg(&out)
             .current_dir(root());
         run(&mut c)?;
