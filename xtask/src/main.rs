@@ -9,8 +9,8 @@
 //!   tests against independent peers).
 //! - `cargo xtask report [SEEDS]`: deps, then the paper's experiments as campaigns (static and
 //!   moving with the turbulence-aware and the standard BLSC and the hover-then-descend baseline,
-//!   and the truck) over seeds `0..SEEDS` (default 200), then `dynland campaign report` into
-//!   `docs/figures/`.
+//!   the truck and the bad-GPS scenario) over the held-out seeds `1000..1000 + SEEDS` (default
+//!   200), then `dynland campaign report` into `docs/figures/`.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};
