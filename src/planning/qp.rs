@@ -85,6 +85,22 @@ pub struct AxisQpData {
     pub cost_offset: f64,
 }
 
+impl AxisQpData {
+    /// Lower bounds of the rows for a two-sided solver (OSQP's l <= A x <= u with u = `b`): `b`
+    /// on the equality rows, -inf on the others.
+    pub fn lower_bounds(&self) -> Vec<f64> {
+        (0..self.b.len())
+            .map(|r| {
+                if r < self.n_eq {
+                    self.b[r]
+                } else {
+                    f64::NEG_INFINITY
+                }
+            })
+            .collect()
+    }
+}
+
 /// Builds the single-axis QP of eq. 1 (see the module doc) for `steps` >= 2 steps, start
 /// (p0, v0, a0) and end (pf, vf, af) given as `[p0, v0, a0, pf, vf, af]`.
 pub fn axis_qp_data(

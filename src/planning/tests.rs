@@ -612,15 +612,7 @@ fn given_a_problem_with_active_bounds_when_min_jerk_solved_then_matches_osqp() {
             ],
         )
         .expect("data");
-        let l: Vec<f64> = (0..d.b.len())
-            .map(|r| {
-                if r < d.n_eq {
-                    d.b[r]
-                } else {
-                    f64::NEG_INFINITY
-                }
-            })
-            .collect();
+        let l = d.lower_bounds();
         let mut prob =
             osqp::Problem::new(csc(&d.p), &d.q, csc(&d.a), &l, &d.b, &settings).expect("osqp");
         let st = prob.solve();

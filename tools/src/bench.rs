@@ -224,15 +224,7 @@ impl OsqpCache {
                     xf.a_ned_mps2[i],
                 ],
             )?;
-            let l: Vec<f64> = (0..d.b.len())
-                .map(|r| {
-                    if r < d.n_eq {
-                        d.b[r]
-                    } else {
-                        f64::NEG_INFINITY
-                    }
-                })
-                .collect();
+            let l = d.lower_bounds();
             let slot = self
                 .by_steps
                 .get_mut(steps)

@@ -445,12 +445,17 @@ impl Default for DemoArgs {
     }
 }
 
-/// Runs `dynland demo` and prints its outcome; `Ok(true)` when it landed.
-pub fn run_cli(a: DemoArgs) -> Result<bool, String> {
-    let rt = tokio::runtime::Builder::new_current_thread()
+/// The single-threaded tokio runtime the demo's flights run on.
+pub fn runtime() -> Result<tokio::runtime::Runtime, String> {
+    tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
-        .map_err(|e| format!("tokio runtime: {e}"))?;
+        .map_err(|e| format!("tokio runtime: {e}"))
+}
+
+/// Runs `dynland demo` and prints its outcome; `Ok(true)` when it landed.
+pub fn run_cli(a: DemoArgs) -> Result<bool, String> {
+    let rt = runtime()?;
     let params_file = a
         .params
         .clone()

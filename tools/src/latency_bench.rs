@@ -78,10 +78,7 @@ pub struct LatencyBench {
 /// Runs the bench.
 pub fn run(a: &BenchLatencyArgs) -> Result<LatencyBench, String> {
     let seeds = crate::campaign::parse_seed_range(&a.seeds).map_err(|e| e.to_string())?;
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .map_err(|e| format!("tokio runtime: {e}"))?;
+    let rt = demo::runtime()?;
     let params_file = a
         .params
         .clone()
