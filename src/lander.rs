@@ -351,6 +351,7 @@ impl Lander {
             let ok = matches!(
                 out,
                 UpdateOutcome::Accepted { .. }
+                    | UpdateOutcome::Manoeuvre { .. }
                     | UpdateOutcome::Initialized
                     | UpdateOutcome::Reinitialized { .. }
             );
@@ -550,6 +551,7 @@ impl Lander {
                 adapt,
                 q_ned_frd: Some(v.q_ned_frd),
                 lead_weight: self.lead_weight(fsm_out.state, &v, platform.as_ref()),
+                height_above_deck_m: Some(-v.p_ned_m.z - self.deck.height_m()),
             },
         );
         out.command = LanderCommand::Setpoint(control.setpoint);
@@ -1081,6 +1083,8 @@ mod tests {
             var_heading_rad2: 0.01,
             p_d_m: None,
             var_d_m2: 0.0,
+            v_ne_mps: None,
+            var_v_m2ps2: 0.0,
         }
     }
 
@@ -1144,6 +1148,8 @@ mod tests {
                     var_heading_rad2: 0.01,
                     p_d_m: None,
                     var_d_m2: 0.0,
+                    v_ne_mps: None,
+                    var_v_m2ps2: 0.0,
                 });
             }
             // Vision within 3.5 m behind the plate.
@@ -1158,6 +1164,8 @@ mod tests {
                     var_heading_rad2: 1e-4,
                     p_d_m: None,
                     var_d_m2: 0.0,
+                    v_ne_mps: None,
+                    var_v_m2ps2: 0.0,
                 });
             }
             let out = lander.update(
@@ -1439,6 +1447,8 @@ mod tests {
             var_heading_rad2: 0.01,
             p_d_m: None,
             var_d_m2: 0.0,
+            v_ne_mps: None,
+            var_v_m2ps2: 0.0,
         }];
         lander.observe_gps(0.0, &mut fixes);
         let yaw_at = |lander: &mut Lander, t_s: f64, up_m: f64| {

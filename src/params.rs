@@ -185,6 +185,31 @@ pub struct WindParams {
     pub frame: WindFrame,
     /// Known steady ambient wind (north, east, down), m/s.
     pub ambient_ned_mps: [f64; 3],
+    /// Online adaptation of the table's scale ([`crate::control::WindAdapter`]).
+    pub adapt: WindAdaptParams,
+}
+
+/// Online adaptation of the blower table (`[wind.adapt]`): one scale of the table's mean and
+/// sigma, learnt in flight from the measured drag (the paper's future work).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WindAdaptParams {
+    /// Whether the scale adapts (false: the table as written).
+    pub enable: bool,
+    /// Time constant of the scale's normalised gradient law, s.
+    pub time_constant_s: f64,
+    /// Time constant of the first-order filter on the measured and the modelled drag, s.
+    pub filter_s: f64,
+    /// Smallest scale (fraction of the table).
+    pub scale_min: f64,
+    /// Largest scale (fraction of the table).
+    pub scale_max: f64,
+    /// Samples count only at a table mean of at least this (inside the field), m/s.
+    pub min_mean_mps: f64,
+    /// Samples count only this high above the deck at most, m.
+    pub max_height_above_deck_m: f64,
+    /// Regulariser g₀ of the gradient law (drag change per unit of scale), m/s².
+    pub gradient_floor_mps2: f64,
 }
 
 /// Boundary-layer sliding controller (paper II-C, eq. u).
@@ -339,11 +364,18 @@ pub struct PlannerParams {
 pub struct EkfParams {
     /// Process noise: white longitudinal acceleration, m/s² (spectral density sigma², per s).
     pub sigma_accel_mps2: f64,
+    /// Manoeuvre hypothesis: a measurement gated out under `sigma_accel_mps2` is tried again
+    /// under this white longitudinal acceleration (a platform pulling away or braking), m/s²
+    /// (at most `sigma_accel_mps2`: none).
+    pub maneuver_sigma_accel_mps2: f64,
     /// Process noise: white yaw acceleration (file key `sigma_yaw_accel_dps2`).
     #[serde(rename = "sigma_yaw_accel_dps2", deserialize_with = "deg_to_rad")]
     pub sigma_yaw_accel_radps2: f64,
     /// GPS position noise (1 sigma per axis), m.
     pub gps_sigma_pos_m: f64,
+    /// GPS velocity noise (1 sigma per axis) of the ground vehicle's GLOBAL_POSITION_INT vx,
+    /// vy, m/s (0: the velocity is not fused).
+    pub gps_sigma_vel_mps: f64,
     /// GPS heading noise (file key `gps_sigma_heading_deg`).
     #[serde(rename = "gps_sigma_heading_deg", deserialize_with = "deg_to_rad")]
     pub gps_sigma_heading_rad: f64,
@@ -962,6 +994,22 @@ impl Params {
             nonneg(&format!("wind.sigma_mps[{i}]"), w.sigma_mps[i], 30.0)?;
         }
         pos("wind.half_width_m", w.half_width_m, 50.0)?;
+        let a = &w.adapt;
+        pos("wind.adapt.time_constant_s", a.time_constant_s, 100.0)?;
+        pos("wind.adapt.filter_s", a.filter_s, 10.0)?;
+        check_range("wind.adapt.scale_min", a.scale_min, 0.0, 1.0, true)?;
+        check_range("wind.adapt.scale_max", a.scale_max, 1.0, 10.0, false)?;
+        nonneg("wind.adapt.min_mean_mps", a.min_mean_mps, 60.0)?;
+        pos(
+            "wind.adapt.max_height_above_deck_m",
+            a.max_height_above_deck_m,
+            100.0,
+        )?;
+        pos(
+            "wind.adapt.gradient_floor_mps2",
+            a.gradient_floor_mps2,
+            100.0,
+        )?;
         for (i, a) in w.ambient_ned_mps.iter().enumerate() {
             check_range(
                 &format!("wind.ambient_ned_mps[{i}]"),
@@ -1207,12 +1255,18 @@ impl Params {
 
         let e = &self.ekf;
         pos("ekf.sigma_accel_mps2", e.sigma_accel_mps2, 50.0)?;
+        nonneg(
+            "ekf.maneuver_sigma_accel_mps2",
+            e.maneuver_sigma_accel_mps2,
+            100.0,
+        )?;
         pos(
             "ekf.sigma_yaw_accel_dps2",
             e.sigma_yaw_accel_radps2.to_degrees(),
             3600.0,
         )?;
         pos("ekf.gps_sigma_pos_m", e.gps_sigma_pos_m, 100.0)?;
+        nonneg("ekf.gps_sigma_vel_mps", e.gps_sigma_vel_mps, 50.0)?;
         pos(
             "ekf.gps_sigma_heading_deg",
             e.gps_sigma_heading_rad.to_degrees(),

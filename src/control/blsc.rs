@@ -22,7 +22,7 @@
 //! [`super::attitude::AttitudeMapper`].
 
 use super::attitude::{AttitudeMapper, AttitudeSetpoint};
-use super::wind::{WindModel, WindSample};
+use super::wind::{WindAdaptInput, WindAdaptStatus, WindAdapter, WindModel, WindSample};
 use crate::estimation::PlatformState;
 use crate::params::{ControlParams, ControllerVariant, Params, GRAVITY_MPS2};
 use nalgebra::{UnitQuaternion, Vector3};
@@ -62,6 +62,9 @@ pub struct BlscInput {
     /// Weight w of the attitude-lag prediction this tick, 0..1 (τ_eff = w τ; 0: the law on the
     /// measured state).
     pub lead_weight: f64,
+    /// Height above the deck (its estimate), m, for the wind adaptation's band; `None`: not
+    /// known (no wind sample counts).
+    pub height_above_deck_m: Option<f64>,
 }
 
 /// When the vertical disturbance estimate d̂ adapts.
@@ -116,6 +119,8 @@ pub struct BlscStatus {
     pub k_ned_mps2: [f64; 3],
     /// Last boundary-layer thickness (the params value, widened by the balance condition), NED, m/s.
     pub phi_ned_mps: [f64; 3],
+    /// The wind table's online scale.
+    pub wind_adapt: WindAdaptStatus,
 }
 
 /// Errors building the controller.
@@ -147,6 +152,7 @@ pub struct Blsc {
     k_rd_hat: f64,
     k_rd_tilde: f64,
     wind: WindModel,
+    wind_adapter: WindAdapter,
     mapper: AttitudeMapper,
     adapt_gain: f64,
     adapt_max: f64,
@@ -190,6 +196,7 @@ impl Blsc {
             k_rd_hat: params.vehicle.rotor_drag_hat_per_s,
             k_rd_tilde: params.vehicle.rotor_drag_err_bound_per_s,
             wind: WindModel::new(&params.wind),
+            wind_adapter: WindAdapter::new(&params.wind),
             mapper: AttitudeMapper::new(&params.vehicle),
             adapt_gain: c.hover_adapt_gain_per_s,
             adapt_max: c.hover_adapt_max_mps2,
@@ -227,6 +234,11 @@ impl Blsc {
         &self.mapper
     }
 
+    /// Whether the wind table's scale adapts (`wind.adapt.enable`).
+    pub fn wind_adapt_enabled(&self) -> bool {
+        self.wind_adapter.enabled()
+    }
+
     /// Status counters for the log.
     pub fn status(&self) -> BlscStatus {
         self.status
@@ -244,6 +256,8 @@ impl Blsc {
 
     /// Clears the counters and the vertical estimate.
     pub fn reset(&mut self) {
+        self.wind_adapter.reset();
+        self.wind.set_scale(self.wind_adapter.scale());
         self.d_hat_z = 0.0;
         self.d_hat_xy = nalgebra::Vector2::zeros();
         self.last_thrust_mps2 = None;
@@ -268,6 +282,49 @@ impl Blsc {
         let plus = (drag(c_up, k_up, &(v_air + u_w * (2.0 * sigma_mps))) - f_hat).abs();
         let minus = (drag(c_up, k_up, &(v_air - u_w * (2.0 * sigma_mps))) - f_hat).abs();
         (f_hat, plus.sup(&minus))
+    }
+
+    /// One sample of the wind adaptation ([`WindAdapter`]): the thrust's horizontal
+    /// acceleration is the measured attitude's at the specific thrust flown last tick, T g /
+    /// (g + d̂_z) (the commanded thrust over the vertical estimate's share); the model's drag
+    /// f̂ and its change per unit of scale are those of the sample at the scale in use. The new
+    /// scale applies from the next tick.
+    fn adapt_wind(
+        &mut self,
+        now_s: f64,
+        input: &BlscInput,
+        wind: &WindSample,
+        v_air: &Vector3<f64>,
+        f_hat: &Vector3<f64>,
+    ) {
+        let (Some(q), Some(thrust)) = (input.q_ned_frd, self.last_thrust_mps2) else {
+            return;
+        };
+        let turbulent = self.variant == ControllerVariant::Turbulent && input.platform.is_some();
+        let t_flown = thrust * GRAVITY_MPS2 / (GRAVITY_MPS2 + self.d_hat_z).max(1.0);
+        let a_thrust = q * Vector3::new(0.0, 0.0, -t_flown);
+        // ∂f̂/∂s by central difference (the drag is smooth away from zero air speed).
+        const DS: f64 = 0.05;
+        let dv = wind.u_w_ned * (wind.mean_table_mps * DS);
+        let g = (drag(self.c_hat, self.k_rd_hat, &(v_air + dv))
+            - drag(self.c_hat, self.k_rd_hat, &(v_air - dv)))
+            / (2.0 * DS);
+        let in_field = turbulent
+            && input.adapt == Adapt::Full
+            && self
+                .wind_adapter
+                .admits(wind.mean_table_mps, input.height_above_deck_m);
+        let scale = self.wind_adapter.update(
+            now_s,
+            &WindAdaptInput {
+                v_ne_mps: input.v_ned_mps.xy(),
+                a_thrust_ne_mps2: a_thrust.xy(),
+                f_model_ne_mps2: f_hat.xy(),
+                g_ne_mps2: g.xy(),
+                in_field,
+            },
+        );
+        self.wind.set_scale(scale);
     }
 
     /// One control tick at `now_s`. The law is static but for the vertical estimate d̂:
@@ -297,11 +354,15 @@ impl Blsc {
                     sigma_mps: 0.0,
                     u_w_ned: Vector3::zeros(),
                     distance_behind_m: f64::NAN,
+                    mean_table_mps: 0.0,
                 },
                 -input.v_ned_mps,
             ),
         };
         let (f_hat, f_bar) = self.drag_and_bound(&v_air, wind.sigma_mps, &wind.u_w_ned);
+        if self.wind_adapter.enabled() {
+            self.adapt_wind(now_s, input, &wind, &v_air, &f_hat);
+        }
         let dt = self.last_now_s.map_or(0.0, |t| (now_s - t).clamp(0.0, 0.1));
         self.last_now_s = Some(now_s);
         let tau = self.attitude_lag_s * input.lead_weight.clamp(0.0, 1.0);
@@ -356,6 +417,7 @@ impl Blsc {
         self.status.hover_thrust_est_norm = self.hover_thrust_est_norm();
         self.status.k_ned_mps2 = k.into();
         self.status.phi_ned_mps = phi.into();
+        self.status.wind_adapt = self.wind_adapter.status();
         BlscOutput {
             setpoint,
             a_cmd_ned_mps2: a_cmd,
@@ -409,6 +471,7 @@ mod tests {
             yaw_sp_rad: 0.0,
             q_ned_frd: None,
             lead_weight: 0.0,
+            height_above_deck_m: None,
         }
     }
 
@@ -474,6 +537,7 @@ mod tests {
             adapt: Adapt::Off,
             q_ned_frd: None,
             lead_weight: 0.0,
+            height_above_deck_m: None,
         };
         let a = turb.update(0.0, &input);
         let b = std_.update(0.0, &input);
@@ -554,6 +618,7 @@ mod tests {
                     yaw_sp_rad: 0.0,
                     q_ned_frd: None,
                     lead_weight: 0.0,
+                    height_above_deck_m: None,
                 },
             );
             if t > 1.0 {
@@ -643,6 +708,7 @@ mod tests {
                     adapt,
                     q_ned_frd: None,
                     lead_weight: 0.0,
+                    height_above_deck_m: None,
                 },
             );
             let az = GRAVITY_MPS2 - out.setpoint.thrust_norm * b_params * scale(t);
@@ -707,6 +773,7 @@ mod tests {
             adapt: Adapt::MoreThrustOnly,
             q_ned_frd: None,
             lead_weight: 0.0,
+            height_above_deck_m: None,
         };
         // The reference above the vehicle (it cannot follow): d̂ grows (more thrust)
         for k in 0..100 {
@@ -756,6 +823,7 @@ mod tests {
                     adapt: Adapt::Off,
                     q_ned_frd: q,
                     lead_weight: 1.0,
+                    height_above_deck_m: None,
                 },
             );
             a_t += (out.setpoint.f_ned_mps2.x - a_t) * dt / tau_true;

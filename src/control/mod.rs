@@ -8,4 +8,4 @@ pub mod wind;
 
 pub use attitude::{AttitudeMapper, AttitudeSetpoint};
 pub use blsc::{Adapt, Blsc, BlscInput, BlscOutput, BlscStatus, ControlError, Reference};
-pub use wind::{WindModel, WindSample};
+pub use wind::{WindAdaptInput, WindAdaptStatus, WindAdapter, WindModel, WindSample};

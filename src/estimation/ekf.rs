@@ -37,6 +37,14 @@
 //!   measurement's degrees of freedom at `gate_probability`; rejected measurements are counted per
 //!   source and reported. After `gate_reinit_count` consecutive rejections from one source the
 //!   filter re-initialises on that source (a persistent offset is a real jump, not an outlier).
+//! - GPS velocity: a fix's ground velocity (GLOBAL_POSITION_INT vx, vy) measures
+//!   v (cos θ, sin θ), fused after the position (independent noise, its own gate).
+//! - Manoeuvres: the nominal white acceleration (`sigma_accel_mps2`, 0.2 m/s²) cannot follow a
+//!   truck pulling away at 2 m/s²; its 2 Hz fixes were gated out for 3 s until the filter
+//!   re-initialised. Each measurement is also tried on the prediction under
+//!   `maneuver_sigma_accel_mps2`, and that hypothesis is taken when its innovation is the
+//!   likelier by the prior odds (d² + ln det S + 2 ln 7 smaller), within 1 s of the last fused
+//!   measurement (a longer gap re-initialises instead). Counted in [`EkfStatus::manoeuvres`].
 //! - Out-of-order measurements (vision arrives late): the filter keeps the measurements of the last
 //!   `history_s` seconds with the posterior after each. A measurement older than the newest one is
 //!   inserted at its time and every later measurement is re-applied, so the result equals in-order
@@ -60,6 +68,21 @@ use std::collections::VecDeque;
 /// Vision older than this at a GPS fix has lapsed (several frames missed), s: the hold after
 /// it (`gps_hold_after_vision_s`) starts; fresher, the fix is fused (it teaches the offset).
 const VISION_LAPSE_S: f64 = 0.2;
+
+/// The manoeuvre hypothesis is tried only this soon after the last fused measurement, s (two
+/// 2 Hz fixes): a manoeuvre shows at once, while a persistent jump (a GPS offset change) would,
+/// over a longer gap, pass as one and kick the speed; it re-initialises the filter instead.
+const MANOEUVRE_MAX_GAP_S: f64 = 1.0;
+
+/// The manoeuvre hypothesis's prior penalty in −2 ln L: 2 ln 7, prior odds of 7 to 1 for the
+/// nominal motion (without it, GPS noise on a steady platform passed as a manoeuvre every few
+/// fixes and shook the speed by 0.5-1 m/s; the unit test of a truck's launch).
+const MANOEUVRE_PENALTY: f64 = 3.9;
+
+/// −2 ln L charged to a hypothesis whose velocity measurement its gate rejected (the gate's
+/// d² at 2 degrees of freedom and probability 0.999, 13.8, plus a unit ln det S): without it a
+/// hypothesis could win by leaving its velocity out.
+const VELOCITY_REJECTED_M2LL: f64 = 13.8;
 
 /// Most measurements kept for re-application (GPS 2 Hz + vision 30 Hz over a few seconds).
 const HISTORY_CAPACITY: usize = 512;
@@ -94,6 +117,12 @@ pub struct PlatformMeasurement {
     pub p_d_m: Option<f64>,
     /// Variance of `p_d_m`, m² (ignored without it).
     pub var_d_m2: f64,
+    /// Measured velocity of the reference point over the ground (north, east), m/s; `None`
+    /// when the source does not measure it (vision). A GPS fix's (GLOBAL_POSITION_INT vx, vy)
+    /// measures v (cos θ, sin θ).
+    pub v_ne_mps: Option<Vector2<f64>>,
+    /// Variance of each component of `v_ne_mps`, m²/s² (ignored without it).
+    pub var_v_m2ps2: f64,
 }
 
 /// What the filter did with a measurement.
@@ -104,6 +133,12 @@ pub enum UpdateOutcome {
     Initialized,
     /// Fused; `nis` is the normalised innovation squared d².
     Accepted {
+        /// Normalised innovation squared.
+        nis: f64,
+    },
+    /// Gated out under the nominal process noise, fused under the manoeuvre's
+    /// (`ekf.maneuver_sigma_accel_mps2`); `nis` is d² under the latter.
+    Manoeuvre {
         /// Normalised innovation squared.
         nis: f64,
     },
@@ -126,6 +161,16 @@ pub enum UpdateOutcome {
     /// A GPS fix in the hold after the tags were lost (`gps_hold_after_vision_s`): not fused,
     /// the prediction from the vision-anchored state is the better estimate.
     Held,
+}
+
+impl UpdateOutcome {
+    /// Whether the measurement was fused (under the nominal or the manoeuvre's process noise).
+    pub fn fused(&self) -> bool {
+        matches!(
+            self,
+            UpdateOutcome::Accepted { .. } | UpdateOutcome::Manoeuvre { .. }
+        )
+    }
 }
 
 /// Platform estimate at one time, with its covariance (for the planner and the logs).
@@ -185,6 +230,8 @@ pub struct EkfStatus {
     pub replayed: u64,
     /// Re-initialisations after repeated rejections.
     pub reinitialized: u64,
+    /// Measurements fused under the manoeuvre's process noise (gated out under the nominal).
+    pub manoeuvres: u64,
     /// Last normalised innovation squared.
     pub last_nis: f64,
     /// The covariance is above the divergence threshold or not finite.
@@ -202,6 +249,8 @@ struct Entry {
 #[derive(Debug, Clone)]
 pub struct PlatformEkf {
     params: EkfParams,
+    /// The params with the manoeuvre's process noise (`None`: no manoeuvre hypothesis).
+    maneuver_params: Option<EkfParams>,
     gate_2dof: f64,
     gate_3dof: f64,
     /// Posterior at `t_s`, after the newest measurement.
@@ -379,6 +428,12 @@ impl PlatformEkf {
     pub fn new(params: &EkfParams) -> Result<Self, EkfError> {
         Ok(Self {
             params: params.clone(),
+            maneuver_params: (params.maneuver_sigma_accel_mps2 > params.sigma_accel_mps2).then(
+                || EkfParams {
+                    sigma_accel_mps2: params.maneuver_sigma_accel_mps2,
+                    ..params.clone()
+                },
+            ),
             gate_2dof: chi2_quantile(params.gate_probability, 2),
             gate_3dof: chi2_quantile(params.gate_probability, 3),
             x: StateVec::zeros(),
@@ -495,7 +550,95 @@ impl PlatformEkf {
         p: &StateCov,
         m: &PlatformMeasurement,
     ) -> (StateVec, StateCov, UpdateOutcome) {
-        let (xp, pp) = propagate(&self.params, x, p, m.t_s - t_prev);
+        let dt_s = m.t_s - t_prev;
+        let (xp, pp) = propagate(&self.params, x, p, dt_s);
+        let (xn, pn, on, m2ll_n) = self.fuse_predicted(xp, pp, m);
+        // The manoeuvre hypothesis (a platform pulling away or braking, far outside the nominal
+        // white acceleration over a 0.5 s GPS interval): the same measurement on the prediction
+        // under the manoeuvre's process noise; it is taken when its innovation is the likelier,
+        // −2 ln L = d² + ln det S smaller (a broader S pays with its determinant, so a small
+        // innovation keeps the nominal; the prior odds add a penalty), and fused even where the
+        // nominal gate rejects. A glitch stays out of both gates.
+        if let Some(mp) = &self.maneuver_params {
+            if dt_s > 0.0
+                && dt_s <= MANOEUVRE_MAX_GAP_S
+                && matches!(
+                    on,
+                    UpdateOutcome::Accepted { .. } | UpdateOutcome::Rejected { .. }
+                )
+            {
+                let (xm, pm) = propagate(mp, x, p, dt_s);
+                let (x1, p1, om, m2ll_m) = self.fuse_predicted(xm, pm, m);
+                if let UpdateOutcome::Accepted { nis } = om {
+                    if !(m2ll_n <= m2ll_m + MANOEUVRE_PENALTY) {
+                        return (x1, p1, UpdateOutcome::Manoeuvre { nis });
+                    }
+                }
+            }
+        }
+        (xn, pn, on)
+    }
+
+    /// Fuses one measurement into the prediction `(xp, pp)` at its time.
+    /// Returns also −2 ln of the innovation's likelihood less its constant, d² + ln det S
+    /// (NaN when it was not formed). The position (and heading) first; then, sequentially
+    /// (its noise is independent), a measured velocity: z = v (cos θ, sin θ), gated on its
+    /// own (a velocity outside its gate leaves the position's update alone).
+    fn fuse_predicted(
+        &self,
+        xp: StateVec,
+        pp: StateCov,
+        m: &PlatformMeasurement,
+    ) -> (StateVec, StateCov, UpdateOutcome, f64) {
+        let (x1, p1, o, m2ll) = self.fuse_position(xp, pp, m);
+        let (UpdateOutcome::Accepted { nis }, Some(vm)) = (o, m.v_ne_mps) else {
+            return (x1, p1, o, m2ll);
+        };
+        if !(m.var_v_m2ps2 > 0.0) || !vm.iter().all(|v| v.is_finite()) {
+            return (x1, p1, o, m2ll);
+        }
+        let (v, th) = (x1[2], x1[3]);
+        let (sn, cs) = th.sin_cos();
+        let mut hm = SMatrix::<f64, 2, 8>::zeros();
+        hm[(0, 2)] = cs;
+        hm[(1, 2)] = sn;
+        hm[(0, 3)] = -v * sn;
+        hm[(1, 3)] = v * cs;
+        let r = Matrix2::identity() * m.var_v_m2ps2;
+        let y = vm - Vector2::new(v * cs, v * sn);
+        let s = hm * p1 * hm.transpose() + r;
+        let Some(s_inv) = s.try_inverse() else {
+            return (x1, p1, o, m2ll);
+        };
+        let nis_v = (y.transpose() * s_inv * y)[(0, 0)];
+        if !(nis_v <= self.gate_2dof) {
+            return (
+                x1,
+                p1,
+                UpdateOutcome::Accepted { nis },
+                m2ll + VELOCITY_REJECTED_M2LL,
+            );
+        }
+        let k = p1 * hm.transpose() * s_inv;
+        let mut x2 = x1 + k * y;
+        x2[3] = wrap_pi(x2[3]);
+        let ikh = StateCov::identity() - k * hm;
+        let p2 = ikh * p1 * ikh.transpose() + k * r * k.transpose();
+        (
+            x2,
+            0.5 * (p2 + p2.transpose()),
+            UpdateOutcome::Accepted { nis: nis + nis_v },
+            m2ll + nis_v + s.determinant().ln(),
+        )
+    }
+
+    /// The position (and heading) part of [`Self::fuse_predicted`].
+    fn fuse_position(
+        &self,
+        xp: StateVec,
+        pp: StateCov,
+        m: &PlatformMeasurement,
+    ) -> (StateVec, StateCov, UpdateOutcome, f64) {
         // A GPS fix measures the reference point plus the GPS frame's offset (once vision has
         // anchored the autopilot's frame); vision the point.
         let b = if m.source == MeasurementSource::Gps && self.first_vision_s <= m.t_s {
@@ -527,9 +670,10 @@ impl PlatformEkf {
                 );
                 let s = hm * pp * hm.transpose() + r;
                 let Some(s_inv) = s.try_inverse() else {
-                    return (xp, pp, UpdateOutcome::Ignored);
+                    return (xp, pp, UpdateOutcome::Ignored, f64::NAN);
                 };
                 let nis = (y.transpose() * s_inv * y)[(0, 0)];
+                let m2ll = nis + s.determinant().ln();
                 if !(nis <= self.gate_3dof) {
                     return (
                         xp,
@@ -538,6 +682,7 @@ impl PlatformEkf {
                             nis,
                             gate: self.gate_3dof,
                         },
+                        m2ll,
                     );
                 }
                 let k = pp * hm.transpose() * s_inv;
@@ -549,6 +694,7 @@ impl PlatformEkf {
                     x1,
                     0.5 * (p1 + p1.transpose()),
                     UpdateOutcome::Accepted { nis },
+                    m2ll,
                 )
             }
             None => {
@@ -559,9 +705,10 @@ impl PlatformEkf {
                 let y = m.p_ne_m - z_pred;
                 let s = hm * pp * hm.transpose() + m.cov_p_m2;
                 let Some(s_inv) = s.try_inverse() else {
-                    return (xp, pp, UpdateOutcome::Ignored);
+                    return (xp, pp, UpdateOutcome::Ignored, f64::NAN);
                 };
                 let nis = (y.transpose() * s_inv * y)[(0, 0)];
+                let m2ll = nis + s.determinant().ln();
                 if !(nis <= self.gate_2dof) {
                     return (
                         xp,
@@ -570,6 +717,7 @@ impl PlatformEkf {
                             nis,
                             gate: self.gate_2dof,
                         },
+                        m2ll,
                     );
                 }
                 let k = pp * hm.transpose() * s_inv;
@@ -581,6 +729,7 @@ impl PlatformEkf {
                     x1,
                     0.5 * (p1 + p1.transpose()),
                     UpdateOutcome::Accepted { nis },
+                    m2ll,
                 )
             }
         }
@@ -634,13 +783,30 @@ impl PlatformEkf {
             self.status.held_gps += 1;
             return UpdateOutcome::Held;
         }
+        // The tags measure the platform in the autopilot's frame, whose drift (the autopilot's
+        // own velocity error, centimetres per second) the GPS velocity does not share: while
+        // the tags are in view or were lately, the GPS velocity would pull the speed by it
+        // (static tuning seeds 0..100 landed 92 against 97 without it). It is fused on GPS
+        // alone: in the Search and after the hold.
+        let gps_velocity_ok =
+            !(since_vision_s <= self.params.gps_hold_after_vision_s.max(VISION_LAPSE_S));
+        let stripped;
+        let m = if m.source == MeasurementSource::Gps && m.v_ne_mps.is_some() && !gps_velocity_ok {
+            stripped = PlatformMeasurement {
+                v_ne_mps: None,
+                ..*m
+            };
+            &stripped
+        } else {
+            m
+        };
         let first_vision_before = self.first_vision_s;
         if m.source == MeasurementSource::Vision {
             self.first_vision_s = self.first_vision_s.min(m.t_s);
         }
         let outcome = if m.t_s >= self.t_s {
             let (x, p, o) = self.fuse(self.t_s, &self.x, &self.p, m);
-            if let UpdateOutcome::Accepted { .. } = o {
+            if o.fused() {
                 self.x = x;
                 self.p = p;
                 self.t_s = m.t_s;
@@ -650,16 +816,16 @@ impl PlatformEkf {
         } else {
             self.insert_late(m)
         };
-        if !matches!(
-            outcome,
-            UpdateOutcome::Accepted { .. } | UpdateOutcome::Rejected { .. }
-        ) {
+        if !(outcome.fused() || matches!(outcome, UpdateOutcome::Rejected { .. })) {
             // Not fused (too old, not invertible): the anchoring did not happen. A rejection
             // is settled below (a re-initialisation on it anchors).
             self.first_vision_s = first_vision_before;
         }
         let outcome = match outcome {
-            UpdateOutcome::Accepted { nis } => {
+            UpdateOutcome::Accepted { nis } | UpdateOutcome::Manoeuvre { nis } => {
+                if matches!(outcome, UpdateOutcome::Manoeuvre { .. }) {
+                    self.status.manoeuvres += 1;
+                }
                 self.consecutive_rejects[src] = 0;
                 self.after_accept(m, nis);
                 outcome
@@ -776,9 +942,9 @@ impl PlatformEkf {
             (e.meas.t_s, e.x, e.p)
         };
         let (x, p, o) = self.fuse(t0, &x0, &p0, m);
-        let UpdateOutcome::Accepted { .. } = o else {
+        if !o.fused() {
             return o;
-        };
+        }
         self.history.insert(idx, Entry { meas: *m, x, p });
         let (mut t, mut xc, mut pc) = (m.t_s, x, p);
         for i in (idx + 1)..self.history.len() {
@@ -838,6 +1004,7 @@ mod tests {
         p.gps_offset_sigma_m = 0.0;
         p.gps_hold_after_vision_s = 0.0;
         p.vision_heading_bias_sigma_rad = 0.0;
+        p.maneuver_sigma_accel_mps2 = 0.0;
         p
     }
 
@@ -880,6 +1047,8 @@ mod tests {
             var_heading_rad2: p.gps_sigma_heading_rad.powi(2),
             p_d_m: None,
             var_d_m2: 0.0,
+            v_ne_mps: None,
+            var_v_m2ps2: 0.0,
         }
     }
 
@@ -985,6 +1154,78 @@ mod tests {
         // A good fix afterwards is accepted again.
         let o = ekf.update(t + 0.5, &gps(t + 0.5, &truth.predict(0.5), &mut rng, &p));
         assert!(matches!(o, UpdateOutcome::Accepted { .. }), "{o:?}");
+    }
+
+    /// A platform standing 10 s, then pulling away north at 2 m/s² to 5 m/s (the truck
+    /// scenario's launch), GPS at 2 Hz (with its velocity when `with_velocity`); returns the
+    /// filter's largest speed error after the ramp's first second and its status.
+    fn launch(p: &EkfParams, seed: u64, with_velocity: bool) -> (f64, EkfStatus) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut ekf = PlatformEkf::new(p).unwrap();
+        let mut truth = PlatformState {
+            p_ne_m: Vector2::new(-15.0, 0.0),
+            speed_mps: 0.0,
+            heading_rad: 0.0,
+            yaw_rate_radps: 0.0,
+        };
+        let (dt, mut t, mut worst) = (0.01, 0.0, 0.0_f64);
+        let mut next_fix = 0.0;
+        while t < 20.0 {
+            if t + 1e-9 >= next_fix {
+                let mut m = gps(t, &truth, &mut rng, p);
+                if with_velocity {
+                    let n = Normal::new(0.0, p.gps_sigma_vel_mps).unwrap();
+                    let v = Vector2::new(truth.speed_mps, 0.0);
+                    m.v_ne_mps = Some(v + Vector2::new(n.sample(&mut rng), n.sample(&mut rng)));
+                    m.var_v_m2ps2 = p.gps_sigma_vel_mps.powi(2);
+                }
+                ekf.update(t, &m);
+                next_fix += 0.5;
+                if t > 11.0 {
+                    let e = ekf.estimate_at(t).unwrap();
+                    worst = worst.max((e.state.speed_mps - truth.speed_mps).abs());
+                }
+            }
+            let a = if t >= 10.0 && truth.speed_mps < 5.0 {
+                2.0
+            } else {
+                0.0
+            };
+            truth.p_ne_m.x += (truth.speed_mps + 0.5 * a * dt) * dt;
+            truth.speed_mps = (truth.speed_mps + a * dt).min(5.0);
+            t += dt;
+        }
+        (worst, ekf.status())
+    }
+
+    /// Given a platform pulling away at 2 m/s² and GPS alone (position, heading, velocity), when
+    /// the manoeuvre hypothesis is on, then its fixes are fused as they come (no
+    /// re-initialisation) and the speed is known within 0.4 m/s from the ramp's first second on
+    /// (seeds 0..5 gave 0.13-0.27; one fix interval of the ramp is 1 m/s); with it off, the fixes
+    /// are gated out until the filter re-initialises, the speed seconds stale.
+    #[test]
+    fn given_a_platform_pulling_away_when_the_manoeuvre_hypothesis_is_on_then_its_fixes_are_fused()
+    {
+        let p = params();
+        assert!(p.maneuver_sigma_accel_mps2 > p.sigma_accel_mps2);
+        let mut off = p.clone();
+        off.maneuver_sigma_accel_mps2 = 0.0;
+        for seed in 0..5 {
+            let (worst, st) = launch(&p, seed, true);
+            assert_eq!(st.reinitialized, 0, "seed {seed}: {st:?}");
+            assert!(st.manoeuvres >= 1, "seed {seed}: {st:?}");
+            assert!(worst < 0.4, "seed {seed}: speed error {worst} m/s");
+            // Positions alone: fused too (no re-initialisation), the speed learnt later.
+            let (_, st) = launch(&p, seed, false);
+            assert_eq!(st.reinitialized, 0, "seed {seed}, positions only: {st:?}");
+            // Without the hypothesis the fixes are gated out, velocity and all.
+            let (worst, st) = launch(&off, seed, true);
+            assert!(st.reinitialized >= 1 && st.manoeuvres == 0, "{st:?}");
+            assert!(
+                worst > 2.0,
+                "seed {seed}: without it the speed lags: {worst} m/s"
+            );
+        }
     }
 
     #[test]
@@ -1232,6 +1473,8 @@ mod tests {
                     var_heading_rad2: h.var_rad2,
                     p_d_m: None,
                     var_d_m2: 0.0,
+                    v_ne_mps: None,
+                    var_v_m2ps2: 0.0,
                 };
                 ekf.update(t, &m);
             }

@@ -161,6 +161,9 @@ pub struct SetpointRecord {
     pub wind_ned_mps: [f64; 3],
     /// Modelled turbulence sigma, m/s.
     pub wind_sigma_mps: f64,
+    /// The wind table's online scale (1: the table as written).
+    #[serde(default = "one")]
+    pub wind_scale: f64,
 }
 
 /// A free-form event.
@@ -210,4 +213,9 @@ impl Record {
             Record::Latency(_) => topics::LATENCY,
         }
     }
+}
+
+/// Serde default of a scale: 1.
+fn one() -> f64 {
+    1.0
 }

@@ -389,6 +389,9 @@ pub fn gps_measurement(
         var_heading_rad2: e.gps_sigma_heading_rad.powi(2),
         p_d_m: None,
         var_d_m2: 0.0,
+        v_ne_mps: (e.gps_sigma_vel_mps > 0.0)
+            .then(|| Vector2::new(f64::from(g.vx) * 0.01, f64::from(g.vy) * 0.01)),
+        var_v_m2ps2: e.gps_sigma_vel_mps.powi(2),
     }
 }
 

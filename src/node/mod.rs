@@ -169,6 +169,9 @@ pub struct NodeStatus {
     pub est_touchdown_error_m: Option<f64>,
     /// The app's estimate of the relative speed at End, m/s.
     pub est_rel_speed_mps: Option<f64>,
+    /// The wind table's online scale at the last setpoint (`None` with `wind.adapt.enable`
+    /// off).
+    pub wind_scale: Option<f64>,
     /// FSM transitions as text (`t s: from -> to: reason`).
     pub transitions: Vec<String>,
     /// Messages from system ids that are neither the autopilot nor the ground vehicle.
@@ -869,6 +872,7 @@ impl CompanionNode {
         for (m, o) in self.lander.last_outcomes() {
             let (outcome, nis) = match *o {
                 UpdateOutcome::Accepted { nis } => ("accepted", Some(nis)),
+                UpdateOutcome::Manoeuvre { nis } => ("manoeuvre", Some(nis)),
                 UpdateOutcome::Rejected { nis, .. } => ("rejected", Some(nis)),
                 UpdateOutcome::Reinitialized { nis } => ("reinitialized", Some(nis)),
                 UpdateOutcome::Initialized => ("initialized", None),
@@ -918,6 +922,7 @@ impl CompanionNode {
                     && matches!(
                         u,
                         UpdateOutcome::Accepted { .. }
+                            | UpdateOutcome::Manoeuvre { .. }
                             | UpdateOutcome::Initialized
                             | UpdateOutcome::Reinitialized { .. }
                     )
@@ -1050,6 +1055,10 @@ impl CompanionNode {
                 out.messages.push(sp);
             }
             LanderCommand::Setpoint(sp) => {
+                let blsc = self.lander.blsc();
+                if blsc.wind_adapt_enabled() {
+                    self.status.wind_scale = Some(blsc.status().wind_adapt.scale);
+                }
                 let q = sp.q_ned_frd;
                 self.last_attitude_cmd = Some(q);
                 let msg = self.attitude_setpoint(now, &q, sp.thrust_norm);
@@ -1067,6 +1076,7 @@ impl CompanionNode {
                             f_hat_ned_mps2: ctl.f_hat_ned_mps2.into(),
                             wind_ned_mps: ctl.wind.v_w_ned_mps.into(),
                             wind_sigma_mps: ctl.wind.sigma_mps,
+                            wind_scale: self.lander.blsc().status().wind_adapt.scale,
                         }),
                     ));
                 }

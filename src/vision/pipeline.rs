@@ -736,6 +736,8 @@ impl VisionPipeline {
             var_heading_rad2,
             p_d_m: Some(c.p_ned_m.z),
             var_d_m2,
+            v_ne_mps: None,
+            var_v_m2ps2: 0.0,
         };
         let fix = PlatformFix {
             p_ned_m: c.p_ned_m,
@@ -849,6 +851,8 @@ mod tests {
             var_heading_rad2: 1e-4,
             p_d_m: None,
             var_d_m2: 0.0,
+            v_ne_mps: None,
+            var_v_m2ps2: 0.0,
         };
         let fix = PlatformFix {
             p_ned_m: Vector3::new(p_ne_m.x, p_ne_m.y, -0.4),

@@ -293,6 +293,9 @@ pub struct RunResult {
     /// At End: the app's estimate of the relative speed to the platform, m/s.
     #[serde(default)]
     pub end_est_rel_speed_mps: Option<f64>,
+    /// The wind table's online scale at the last setpoint (`None`: adaptation off).
+    #[serde(default)]
+    pub wind_scale: Option<f64>,
     /// At End: the true relative speed (vehicle minus deck velocity), m/s.
     #[serde(default)]
     pub end_true_rel_speed_mps: Option<f64>,
@@ -360,6 +363,7 @@ impl RunResult {
             clock_error_max_ms: None,
             end_platform_velocity_error_mps: None,
             end_est_rel_speed_mps: None,
+            wind_scale: None,
             end_true_rel_speed_mps: None,
             end_true_offset_plat_m: None,
             tag_visible_frames: 0,

@@ -614,6 +614,7 @@ fn result(
     r.clock_error_max_ms = obs.clock_error_max_s.map(|e| e * 1e3);
     r.end_platform_velocity_error_mps = obs.end_truth.map(|e| e.0);
     r.end_est_rel_speed_mps = st.est_rel_speed_mps;
+    r.wind_scale = st.wind_scale;
     r.end_true_rel_speed_mps = obs.end_truth.map(|e| e.1);
     r.end_true_offset_plat_m = obs.end_truth.map(|e| e.2);
     r.tag_visible_frames = obs.tag_visible_frames;
