@@ -17,7 +17,7 @@ use std::time::Duration;
 pub struct DemoOptions {
     /// Params file.
     pub params_file: PathBuf,
-    /// Scenario name (`static`, `moving`, `truck`, `badgps`) or a scenario file path.
+    /// Scenario name (`static`, `moving`, `truck`, `badgps`, `fast`) or a scenario file path.
     pub scenario: String,
     /// Simulator seed.
     pub seed: u64,
@@ -130,7 +130,7 @@ pub fn default_params_for(scenario: &str) -> PathBuf {
 /// Resolves `static`/`moving`/`truck` to the bundled scenario files.
 pub fn scenario_path(name: &str) -> PathBuf {
     match name {
-        "static" | "moving" | "truck" | "badgps" => {
+        "static" | "moving" | "truck" | "badgps" | "fast" => {
             PathBuf::from(format!("params/scenarios/{name}.toml"))
         }
         other => PathBuf::from(other),
@@ -191,7 +191,7 @@ pub async fn run(opts: DemoOptions) -> Result<DemoOutcome, DemoError> {
     let scenario = scenario_path(&opts.scenario);
     if !scenario.exists() {
         return Err(DemoError::Config(format!(
-            "scenario `{}` not found (use static, moving, truck, badgps or a file path)",
+            "scenario `{}` not found (use static, moving, truck, badgps, fast or a file path)",
             scenario.display()
         )));
     }
@@ -388,7 +388,7 @@ pub async fn run(opts: DemoOptions) -> Result<DemoOutcome, DemoError> {
 /// `dynland demo` arguments.
 #[derive(clap::Args, Debug, Clone)]
 pub struct DemoArgs {
-    /// Scenario: static, moving, truck, badgps, or a scenario file.
+    /// Scenario: static, moving, truck, badgps, fast, or a scenario file.
     #[arg(long, default_value = "moving")]
     pub scenario: String,
     /// Params file (default: `params/<scenario>.toml` if it exists, e.g. the truck's, else

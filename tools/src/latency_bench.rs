@@ -13,7 +13,7 @@ use std::path::PathBuf;
 /// `dynland bench latency` arguments.
 #[derive(clap::Args, Debug, Clone)]
 pub struct BenchLatencyArgs {
-    /// Scenario: static, moving, truck, badgps, or a scenario file.
+    /// Scenario: static, moving, truck, badgps, fast, or a scenario file.
     #[arg(long, default_value = "moving")]
     pub scenario: String,
     /// Params file (default: the one the demo picks for the scenario).

@@ -41,7 +41,7 @@ fn without_wall(mut r: RunResult) -> RunResult {
 #[test]
 fn bundled_scenarios_and_their_params_agree() {
     at_root();
-    for name in ["static", "moving", "truck", "badgps"] {
+    for name in ["static", "moving", "truck", "badgps", "fast"] {
         let file = dynland_tools::demo::default_params_for(name);
         let o = load_options(&file, name, None).unwrap_or_else(|e| panic!("{name}: {e}"));
         let (sim, app) = (&o.scenario.wind.blower, &o.params.wind);

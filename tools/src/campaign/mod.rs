@@ -64,7 +64,7 @@ pub struct CampaignArgs {
     /// `merge`: summarise JSON-line files.
     #[command(subcommand)]
     pub command: Option<CampaignCommand>,
-    /// Scenario file, or `static`, `moving`, `truck`, `badgps`.
+    /// Scenario file, or `static`, `moving`, `truck`, `badgps`, `fast`.
     #[arg(long, default_value = "params/scenarios/moving.toml")]
     pub scenario: String,
     /// Params file (default: `params/<scenario>.toml` if it exists, e.g. the truck's, else
