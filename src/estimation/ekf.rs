@@ -421,6 +421,24 @@ fn propagate(params: &EkfParams, x: &StateVec, p: &StateCov, dt_s: f64) -> (Stat
     (x1, 0.5 * (p1 + p1.transpose()))
 }
 
+/// The Joseph-form update of `(x, p)` by a measurement of `M` rows: gain K = P Hᵀ S⁻¹,
+/// x + K y with θ wrapped, (I − K H) P (I − K H)ᵀ + K R Kᵀ symmetrised.
+fn joseph_update<const M: usize>(
+    x: &StateVec,
+    p: &StateCov,
+    hm: &SMatrix<f64, M, 8>,
+    r: &SMatrix<f64, M, M>,
+    s_inv: &SMatrix<f64, M, M>,
+    y: &SVector<f64, M>,
+) -> (StateVec, StateCov) {
+    let k = p * hm.transpose() * s_inv;
+    let mut x1 = x + k * y;
+    x1[3] = wrap_pi(x1[3]);
+    let ikh = StateCov::identity() - k * hm;
+    let p1 = ikh * p * ikh.transpose() + k * r * k.transpose();
+    (x1, 0.5 * (p1 + p1.transpose()))
+}
+
 impl PlatformEkf {
     /// Builds an uninitialised filter from validated params
     /// ([`Params::validate`](crate::params::Params::validate)); the first measurement with a
@@ -619,14 +637,10 @@ impl PlatformEkf {
                 m2ll + VELOCITY_REJECTED_M2LL,
             );
         }
-        let k = p1 * hm.transpose() * s_inv;
-        let mut x2 = x1 + k * y;
-        x2[3] = wrap_pi(x2[3]);
-        let ikh = StateCov::identity() - k * hm;
-        let p2 = ikh * p1 * ikh.transpose() + k * r * k.transpose();
+        let (x2, p2) = joseph_update(&x1, &p1, &hm, &r, &s_inv, &y);
         (
             x2,
-            0.5 * (p2 + p2.transpose()),
+            p2,
             UpdateOutcome::Accepted { nis: nis + nis_v },
             m2ll + nis_v + s.determinant().ln(),
         )
@@ -685,17 +699,8 @@ impl PlatformEkf {
                         m2ll,
                     );
                 }
-                let k = pp * hm.transpose() * s_inv;
-                let mut x1 = xp + k * y;
-                x1[3] = wrap_pi(x1[3]);
-                let ikh = StateCov::identity() - k * hm;
-                let p1 = ikh * pp * ikh.transpose() + k * r * k.transpose();
-                (
-                    x1,
-                    0.5 * (p1 + p1.transpose()),
-                    UpdateOutcome::Accepted { nis },
-                    m2ll,
-                )
+                let (x1, p1) = joseph_update(&xp, &pp, &hm, &r, &s_inv, &y);
+                (x1, p1, UpdateOutcome::Accepted { nis }, m2ll)
             }
             None => {
                 let hm = SMatrix::<f64, 2, 8>::from_row_slice(&[
@@ -720,17 +725,8 @@ impl PlatformEkf {
                         m2ll,
                     );
                 }
-                let k = pp * hm.transpose() * s_inv;
-                let mut x1 = xp + k * y;
-                x1[3] = wrap_pi(x1[3]);
-                let ikh = StateCov::identity() - k * hm;
-                let p1 = ikh * pp * ikh.transpose() + k * m.cov_p_m2 * k.transpose();
-                (
-                    x1,
-                    0.5 * (p1 + p1.transpose()),
-                    UpdateOutcome::Accepted { nis },
-                    m2ll,
-                )
+                let (x1, p1) = joseph_update(&xp, &pp, &hm, &m.cov_p_m2, &s_inv, &y);
+                (x1, p1, UpdateOutcome::Accepted { nis }, m2ll)
             }
         }
     }
