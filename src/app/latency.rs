@@ -82,6 +82,8 @@ impl LatencyTracker {
                 handover_ms: ms(t.detected, taken),
                 control_ms: ms(taken, sent),
                 total_ms,
+                search: Some(t.search),
+                fallback: t.fallback,
             });
         }
     }
@@ -117,6 +119,8 @@ mod tests {
             frame_id: id,
             arrived,
             detected: arrived + Duration::from_millis(detect_ms),
+            search: crate::vision::SearchKind::Crop,
+            fallback: false,
         }
     }
 

@@ -127,6 +127,12 @@ pub struct LatencyRecord {
     pub control_ms: f64,
     /// Arrival -> sent, ms.
     pub total_ms: f64,
+    /// The search that gave the frame's tags (`None` in logs written before it was recorded).
+    #[serde(default)]
+    pub search: Option<crate::vision::SearchKind>,
+    /// The detector's fallback decimation was used (a second search of that region).
+    #[serde(default)]
+    pub fallback: bool,
 }
 
 /// A state transition.

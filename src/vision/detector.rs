@@ -91,6 +91,10 @@ impl PixelRect {
 /// Crop widths and heights are rounded up to a multiple of this (fewer sizes to cache), px.
 const CROP_SIZE_STEP_PX: u32 = 32;
 /// Crop images kept (one per size, least recently used dropped first).
+/// A crop grown around a cut tag larger than this fraction of the image is not searched: the
+/// full frame is (libapriltag's time grows with the pixels; half the image costs about as much
+/// as a full-frame search's fallback-free part).
+const GROWN_MAX_FRACTION: f64 = 0.5;
 const CROP_CACHE_LEN: usize = 16;
 
 /// Counts of one detection run.
@@ -122,9 +126,44 @@ pub struct DetectCounts {
     /// The full frame was searched (no crop, or the crop gave no usable bundle tag). The other
     /// counts are those of the search whose tags were returned.
     pub full_frame: bool,
+    /// A tag cut by the first crop's edge was searched again in a crop grown around it (`roi`
+    /// is then the grown crop), instead of the full frame.
+    pub roi_grown: bool,
     /// The crop came from the view gate (the platform estimate): a miss there is final, the
     /// full frame is searched only when a tag may be cut by the crop's edge.
     pub gate_crop: bool,
+}
+
+/// Which search gave a frame's tags (for the log: the latency of a frame depends on it).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize, schemars::JsonSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum SearchKind {
+    /// The crop predicted from the last measurement.
+    Crop,
+    /// A crop grown around a tag the first one may have cut, or towards tags that moved from
+    /// the track.
+    GrownCrop,
+    /// The view gate's crop (where the platform estimate puts the bundle).
+    GateCrop,
+    /// The full frame.
+    FullFrame,
+}
+
+impl DetectCounts {
+    /// The search whose tags were returned.
+    pub fn search_kind(&self) -> SearchKind {
+        if self.full_frame {
+            SearchKind::FullFrame
+        } else if self.roi_grown || self.roi_moved {
+            SearchKind::GrownCrop
+        } else if self.gate_crop {
+            SearchKind::GateCrop
+        } else {
+            SearchKind::Crop
+        }
+    }
 }
 
 /// libapriltag detector configured from the params, with its image buffer.
@@ -145,6 +184,9 @@ pub struct TagDetector {
     crop_align_px: u32,
     /// A bundle corner closer than this to an inner crop edge marks the crop as cut, px.
     crop_edge_px: f64,
+    /// The last search's bundle tags cut by the crop's edge: the box of their corners
+    /// `[u_min, v_min, u_max, v_max]` (libapriltag px, full image).
+    cut_box_px: Option<[f64; 4]>,
 }
 
 impl std::fmt::Debug for TagDetector {
@@ -212,6 +254,7 @@ impl TagDetector {
             // Two threshold tiles of the largest decimation: libapriltag's local threshold of
             // a pixel uses the tiles around its own, which a crop edge cuts off.
             crop_edge_px: 8.0 * f64::from(largest.max(1.0)),
+            cut_box_px: None,
         })
     }
 
@@ -328,6 +371,23 @@ impl TagDetector {
                 return Ok((&self.kept, counts));
             }
             roi_cut = counts.roi_cut;
+            // A tag cut by the crop's edge: once more in the crop grown around it (the same
+            // tiles, so the same tags as the full frame there), before the full frame.
+            if let Some(grown) = counts.roi_cut.then(|| self.grown_roi(&rect)).flatten() {
+                let frame = src.frame_with(Some(grown))?;
+                frame.check(self.width_px, self.height_px)?;
+                self.copy_crop(frame, grown)?;
+                let mut again = DetectCounts {
+                    roi: Some(grown),
+                    roi_grown: true,
+                    gate_crop: only,
+                    ..DetectCounts::default()
+                };
+                self.run(Some(grown), &mut again);
+                if !self.kept.is_empty() && !again.roi_cut {
+                    return Ok((&self.kept, again));
+                }
+            }
         }
         let frame = src.frame_with(None)?;
         frame.check(self.width_px, self.height_px)?;
@@ -348,6 +408,32 @@ impl TagDetector {
         counts.full_frame = true;
         counts.gate_crop = only && crop.is_some();
         Ok((&self.kept, counts))
+    }
+
+    /// The crop grown around the tags the last search found cut by the edge of `rect`: `rect`
+    /// and their corners' box grown by twice [`Self::crop_edge_px`] and 8 px on each side (a
+    /// found quad is whole; what the crop's edge may have spoilt is the threshold of the tiles
+    /// around it), aligned ([`Self::aligned_roi`]). `None` without cut tags, or when it
+    /// would cover more than [`GROWN_MAX_FRACTION`] of the image (the full frame is then
+    /// searched).
+    fn grown_roi(&self, rect: &PixelRect) -> Option<PixelRect> {
+        let [u0, v0, u1, v1] = self.cut_box_px?;
+        let m = 2.0 * self.crop_edge_px + 8.0;
+        let (rx1, ry1) = (
+            f64::from(rect.x0 + rect.width) - 1.0,
+            f64::from(rect.y0 + rect.height) - 1.0,
+        );
+        let grown = PixelRect::covering(
+            (u0 - m).min(f64::from(rect.x0)),
+            (v0 - m).min(f64::from(rect.y0)),
+            (u1 + m).max(rx1),
+            (v1 + m).max(ry1),
+            self.width_px,
+            self.height_px,
+        )?;
+        let aligned = self.aligned_roi(&grown)?;
+        let image_area = u64::from(self.width_px) * u64::from(self.height_px);
+        (aligned.area() as f64 <= GROWN_MAX_FRACTION * image_area as f64).then_some(aligned)
     }
 
     fn copy_full(&mut self, frame: &Frame) {
@@ -413,6 +499,7 @@ impl TagDetector {
         };
         counts.raw = detections.len() as u32;
         self.kept.clear();
+        self.cut_box_px = None;
         let (w, h) = (f64::from(self.width_px), f64::from(self.height_px));
         // Crop offset, and the inner crop edges (libapriltag coordinates, full image) a bundle
         // corner must keep clear of; the image's own edges are left to the border test.
@@ -437,6 +524,16 @@ impl TagDetector {
             if let Some([l, t, r, b]) = inner {
                 if raw.iter().any(|&[u, v]| u < l || v < t || u > r || v > b) {
                     counts.roi_cut = true;
+                    let mut bx = self.cut_box_px.unwrap_or([
+                        f64::INFINITY,
+                        f64::INFINITY,
+                        f64::NEG_INFINITY,
+                        f64::NEG_INFINITY,
+                    ]);
+                    for &[u, v] in &raw {
+                        bx = [bx[0].min(u), bx[1].min(v), bx[2].max(u), bx[3].max(v)];
+                    }
+                    self.cut_box_px = Some(bx);
                     continue;
                 }
             }

@@ -37,11 +37,17 @@
 //! at decimation 2 and 1.5) and its corners are shifted back to full-image coordinates, so the
 //! PnP, covariance and rejections see the same kind of corners. The full frame is searched in
 //! the same call when the crop gives no bundle tag (at the normal, then the fallback
-//! decimation), when a bundle id there has a corner within two threshold tiles of an inner crop
-//! edge (`roi_cut`: it may be cut), or when the found tags moved so far from their prediction
-//! that another bundle tag could lie outside the crop (`roi_moved`). A miss in the crop costs a
+//! decimation). When a bundle id there has a corner within two threshold tiles of an inner crop
+//! edge (`roi_cut`: it may be cut), the crop grown around the cut tags (their box grown by
+//! their edge and two tiles, at most half the image: `roi_grown`) is searched once more first;
+//! when the found tags moved so far from their prediction that another bundle tag could lie
+//! outside the crop (`roi_moved`), a crop that reaches the other tags moved the same way is.
+//! Only when that one still cuts a tag or misses one, the full frame. A miss in the crop costs a
 //! full frame but loses no detection; the fallback decimation's second full-frame search runs
-//! only after a full-frame miss (`dynland bench vision` measures both).
+//! only after a full-frame miss (`dynland bench vision` measures both). The grown crops took
+//! the networked app's frame-to-setpoint p99 from 7.1 to 5.6 ms and its p90 from 3.8 to 1.8 ms
+//! (`dynland bench latency --seeds 0..3`, moving, session 21): a tag moving more than the crop
+//! margin between frames had cost a 6 ms full-frame search.
 //!
 //! libapriltag is not exactly translation invariant (its quad fit rounds absolute coordinates to
 //! 32-bit floats): the same pixels at another image position give corners up to ~0.15 px apart
@@ -104,7 +110,7 @@ pub mod source;
 pub mod worker;
 
 pub use detector::{
-    DetectCounts, PixelRect, TagDetector, TagObservation, APRILTAG_TO_OPENCV_OFFSET_PX,
+    DetectCounts, PixelRect, SearchKind, TagDetector, TagObservation, APRILTAG_TO_OPENCV_OFFSET_PX,
 };
 pub use error::VisionError;
 pub use frame::{Frame, FramePixels};

@@ -322,9 +322,21 @@ impl VisionPipeline {
     /// fully in the image. A tag there that was not found is not detectable in this frame;
     /// one predicted outside the crop could have been missed.
     fn crop_covers_track(&self, rect: &PixelRect) -> bool {
-        let Some(track) = &self.track else {
-            return true;
-        };
+        self.uncovered_track_box(rect).is_none()
+    }
+
+    /// `None` when [`Self::crop_covers_track`]; else the box `[u_min, v_min, u_max, v_max]`
+    /// (OpenCV px) of every bundle tag of the track moved by the found tags' mean shift and
+    /// fully in the image, with the crop: where a second crop must reach to stand for the full
+    /// frame (empty, `u_min > u_max`, when nothing found matches the track).
+    fn uncovered_track_box(&self, rect: &PixelRect) -> Option<[f64; 4]> {
+        const NO_BOX: [f64; 4] = [
+            f64::INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NEG_INFINITY,
+        ];
+        let track = self.track.as_ref()?;
         let centroid = |c: &[[f64; 2]; 4]| {
             let s = c.iter().fold([0.0, 0.0], |a, p| [a[0] + p[0], a[1] + p[1]]);
             [s[0] / 4.0, s[1] / 4.0]
@@ -337,7 +349,7 @@ impl VisionPipeline {
             }
         }
         if n == 0.0 {
-            return false;
+            return Some(NO_BOX);
         }
         let (sx, sy) = (sx / n, sy / n);
         let (w, h) = (f64::from(self.width_px), f64::from(self.height_px));
@@ -360,12 +372,14 @@ impl VisionPipeline {
             if x1 < w - 0.5 { x1 - e } else { f64::INFINITY },
             if y1 < h - 0.5 { y1 - e } else { f64::INFINITY },
         ];
-        track.tags.iter().enumerate().all(|(j, p)| {
+        let mut covered = true;
+        let mut b = [x0 + 0.5, y0 + 0.5, x1 - 0.5, y1 - 0.5];
+        for (j, p) in track.tags.iter().enumerate() {
             let Some(p) = p else {
-                return true;
+                continue;
             };
             if self.used.iter().any(|o| o.bundle_index == j) {
-                return true;
+                continue;
             }
             let moved = p.map(|[u, v]| [u + sx, v + sy]);
             let in_image = moved.iter().all(|&[u, v]| {
@@ -374,8 +388,33 @@ impl VisionPipeline {
             let in_crop = moved
                 .iter()
                 .all(|&[u, v]| u >= lim[0] && v >= lim[1] && u <= lim[2] && v <= lim[3]);
-            in_crop || !in_image
-        })
+            if in_image && !in_crop {
+                covered = false;
+                for [u, v] in moved {
+                    b = [b[0].min(u), b[1].min(v), b[2].max(u), b[3].max(v)];
+                }
+            }
+        }
+        (!covered).then_some(b)
+    }
+
+    /// The crop that covers `box_px` (from [`Self::uncovered_track_box`]) with the crop margin
+    /// (`vision.roi_min_margin_px`) plus the detector's crop edge on each side; `None` for an
+    /// empty box or one that covers the image.
+    fn regrown_crop(&self, box_px: &[f64; 4]) -> Option<PixelRect> {
+        let [u0, v0, u1, v1] = *box_px;
+        if u0 > u1 || v0 > v1 {
+            return None;
+        }
+        let m = self.vision.roi_min_margin_px + self.detector.crop_edge_px();
+        PixelRect::covering(
+            u0 - m,
+            v0 - m,
+            u1 + m,
+            v1 + m,
+            self.width_px,
+            self.height_px,
+        )
     }
 
     /// Detects the bundle tags in `frame` (crop `roi` first) into `used`.
@@ -476,12 +515,27 @@ impl VisionPipeline {
         };
         if let Ok(c) = searched {
             if let Some(rect) = c.roi.filter(|_| !c.full_frame && !c.gate_crop) {
-                if !self.crop_covers_track(&rect) {
-                    searched = self.search(src, None).map(|full| DetectCounts {
-                        roi: Some(rect),
-                        roi_moved: true,
-                        ..full
+                if let Some(uncovered) = self.uncovered_track_box(&rect) {
+                    // The tags moved from the track: a crop that reaches the other tags moved
+                    // the same way first, the full frame when that does not cover them either.
+                    let grown = match self.regrown_crop(&uncovered) {
+                        Some(g) => self.search(src, Some(g)).ok(),
+                        None => None,
+                    };
+                    let stands = grown.as_ref().is_some_and(|again| {
+                        again.full_frame || again.roi.is_some_and(|r| self.crop_covers_track(&r))
                     });
+                    searched = match grown.filter(|_| stands) {
+                        Some(again) => Ok(DetectCounts {
+                            roi_moved: true,
+                            ..again
+                        }),
+                        None => self.search(src, None).map(|full| DetectCounts {
+                            roi: Some(rect),
+                            roi_moved: true,
+                            ..full
+                        }),
+                    };
                 }
             }
         }

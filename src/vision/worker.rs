@@ -7,6 +7,7 @@
 //! dropped and counted, so nothing queues up). Frame buffers circulate between a fixed pool of
 //! three (capture, mailbox, detection): no per-frame allocation.
 
+use super::detector::SearchKind;
 use super::error::VisionError;
 use super::frame::Frame;
 use super::gate::PlatformPrior;
@@ -137,6 +138,10 @@ pub struct FrameTiming {
     pub arrived: Instant,
     /// The pipeline finished with it.
     pub detected: Instant,
+    /// The search that gave its tags.
+    pub search: SearchKind,
+    /// The fallback decimation was used.
+    pub fallback: bool,
 }
 
 /// Called by the detection thread after each measured frame's event is sent (e.g. to wake the
@@ -273,6 +278,8 @@ impl VisionWorker {
                                     frame_id: frame.frame_id,
                                     arrived,
                                     detected: Instant::now(),
+                                    search: out.status.counts.search_kind(),
+                                    fallback: out.status.counts.fallback,
                                 };
                                 mailbox.recycle(frame);
                                 counters.processed.fetch_add(1, Ordering::Relaxed);

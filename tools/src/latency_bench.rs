@@ -73,6 +73,55 @@ pub struct LatencyBench {
     pub handover: Quantiles,
     /// Taken -> the setpoint that used it was sent.
     pub control: Quantiles,
+    /// Arrival -> setpoint sent, per search that gave the frame's tags (and whether the
+    /// fallback decimation ran): where the tail comes from.
+    pub by_search: Vec<SearchLatency>,
+}
+
+/// The total latency of the frames of one kind of search.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SearchLatency {
+    /// `crop`, `grown_crop`, `gate_crop`, `full_frame` (`unknown`: a log without it), with
+    /// `+fallback` when the fallback decimation ran.
+    pub search: String,
+    /// Frames.
+    pub frames: usize,
+    /// Arrival -> setpoint sent.
+    pub total: Quantiles,
+}
+
+/// Groups `recs` by search kind, most frames first.
+fn by_search(recs: &[LatencyRecord]) -> Vec<SearchLatency> {
+    let mut groups: std::collections::BTreeMap<String, Vec<f64>> = Default::default();
+    for r in recs {
+        let kind = r.search.map_or_else(
+            || "unknown".to_string(),
+            |k| {
+                serde_json::to_value(k)
+                    .ok()
+                    .and_then(|v| v.as_str().map(str::to_string))
+                    .unwrap_or_default()
+            },
+        );
+        let key = if r.fallback {
+            format!("{kind}+fallback")
+        } else {
+            kind
+        };
+        groups.entry(key).or_default().push(r.total_ms);
+    }
+    let mut out: Vec<SearchLatency> = groups
+        .into_iter()
+        .filter_map(|(search, v)| {
+            Some(SearchLatency {
+                search,
+                frames: v.len(),
+                total: Quantiles::of(&v)?,
+            })
+        })
+        .collect();
+    out.sort_by_key(|g| std::cmp::Reverse(g.frames));
+    out
 }
 
 /// Runs the bench.
@@ -114,6 +163,7 @@ pub fn run(a: &BenchLatencyArgs) -> Result<LatencyBench, String> {
         detect: Quantiles::of(&col(|r| r.detect_ms)).ok_or_else(none)?,
         handover: Quantiles::of(&col(|r| r.handover_ms)).ok_or_else(none)?,
         control: Quantiles::of(&col(|r| r.control_ms)).ok_or_else(none)?,
+        by_search: by_search(&recs),
     })
 }
 
@@ -138,6 +188,15 @@ pub fn run_cli(a: BenchLatencyArgs) -> Result<(), String> {
         ("  detection done -> taken by the loop", b.handover),
         ("  taken -> setpoint sent", b.control),
     ] {
+        println!(
+            "{name:<44} {:>8.2} {:>8.2} {:>8.2} {:>8.2}",
+            q.p50_ms, q.p90_ms, q.p99_ms, q.max_ms
+        );
+    }
+    println!("arrival -> sent, by the search that gave the tags:");
+    for g in &b.by_search {
+        let q = g.total;
+        let name = format!("  {} ({} frames)", g.search, g.frames);
         println!(
             "{name:<44} {:>8.2} {:>8.2} {:>8.2} {:>8.2}",
             q.p50_ms, q.p90_ms, q.p99_ms, q.max_ms

@@ -640,6 +640,24 @@ fn crop_through_big_tag(full: &Observed) -> PixelRect {
     PixelRect::covering(u_mid, v_mid - 200.0, u_mid + 200.0, v_mid + 200.0, 640, 480).unwrap()
 }
 
+/// A 240 x 240 px crop on the 24 px tile grid whose left or top edge passes 1 to `edge_px`
+/// - 2 px outside a tag of `full` (the tag inside): detected, but too near the inner edge.
+fn crop_grazing_a_tag(full: &Observed, edge_px: f64) -> PixelRect {
+    for (_, c) in full {
+        for axis in 0..2 {
+            let lo = c.iter().map(|p| p[axis]).fold(f64::INFINITY, f64::min);
+            let edge = ((lo - 1.0) / 24.0).floor() * 24.0;
+            if edge > 0.0 && lo - edge <= edge_px - 2.0 {
+                let other = c.iter().map(|p| p[1 - axis]).fold(f64::INFINITY, f64::min);
+                let o0 = (((other - 100.0) / 24.0).floor() * 24.0).max(0.0);
+                let (x0, y0) = if axis == 0 { (edge, o0) } else { (o0, edge) };
+                return PixelRect::covering(x0, y0, x0 + 239.0, y0 + 239.0, 640, 480).unwrap();
+            }
+        }
+    }
+    panic!("no tag edge near the tile grid in this view: pick another distance");
+}
+
 /// One rendered view `dist_m` behind the plate (sensor noise 2 grey levels), a detector, and
 /// the tags it finds in the full frame.
 fn view_behind(params: &Params, dist_m: f64) -> (RenderedFrame, TagDetector, Observed) {
@@ -830,11 +848,42 @@ fn given_a_crop_without_the_tags_or_cutting_one_when_detected_then_the_full_fram
     assert_eq!(observations(tags), full);
     assert!(counts.roi.is_some() && counts.full_frame, "{counts:?}");
 
-    // A crop through the middle of the big tag: the tag is cut, the full frame is searched.
+    // A crop through the middle of the big tag: the tags are found in the same call, in a crop
+    // grown around the one found cut (the small tag, below the big one) or the full frame.
     let through = crop_through_big_tag(&full);
     let (tags, counts) = det.detect_in(&f.frame, Some(through)).unwrap();
-    assert_eq!(observations(tags), full);
-    assert!(counts.full_frame, "{counts:?}");
+    assert!(max_corner_diff_px(&observations(tags), &full) <= 0.25);
+    assert!(counts.full_frame || counts.roi_grown, "{counts:?}");
+
+    // A crop whose edge passes a few px outside a tag (on the tile grid): the tag is found but
+    // may be cut; the crop grown around it (not the full frame) is searched, in the same call,
+    // and finds the tags where the full frame does (within libapriltag's translation effect,
+    // see the test above).
+    let through = crop_grazing_a_tag(&full, det.crop_edge_px());
+    let (tags, counts) = det.detect_in(&f.frame, Some(through)).unwrap();
+    let grown = observations(tags);
+    let d = max_corner_diff_px(&grown, &full);
+    eprintln!("cut crop {through:?} grown to {:?}: {d:.1e} px", counts.roi);
+    assert!(d <= 0.25, "grown-crop corners {d} px from the full frame's");
+    assert!(
+        counts.roi_grown && !counts.full_frame && !counts.roi_cut,
+        "{counts:?}"
+    );
+    let g = counts.roi.unwrap();
+    assert!(
+        g.x0 <= through.x0 && g.area() > through.area() && g.area() <= 640 * 480 / 2,
+        "grown {g:?} from {through:?}"
+    );
+    // Grown past half the image, the crop gives way to the full frame.
+    let (f1, mut det1, full1) = view_behind(&params, 0.7);
+    if let Some(big) = full1.iter().find(|t| t.0 == 0) {
+        let u = big.1.iter().map(|p| p[0]).sum::<f64>() / 4.0;
+        let cut = PixelRect::covering(u, 0.0, u + 400.0, 479.0, 640, 480).unwrap();
+        let (tags, counts) = det1.detect_in(&f1.frame, Some(cut)).unwrap();
+        eprintln!("close: {counts:?}");
+        assert_eq!(observations(tags), full1);
+        assert!(counts.full_frame && !counts.roi_grown, "{counts:?}");
+    }
 
     // Through the pipeline: a measured frame, then the next one with the vehicle turned away
     // by 12 degrees: the tags are outside the predicted crop and found in the same call.
@@ -900,7 +949,14 @@ fn given_a_crop_without_the_tags_or_cutting_one_when_detected_then_the_full_fram
         out.status.counts
     );
     assert_eq!(in_crop, vec![1], "the crop alone finds the small tag only");
-    assert!(out.status.counts.roi_moved && out.status.counts.full_frame);
+    assert!(out.status.counts.roi_moved, "{:?}", out.status.counts);
+    // Searched again where the big tag moved to (a grown crop), or in the full frame.
+    let again = out.status.counts.roi.expect("the crop searched");
+    assert!(
+        out.status.counts.full_frame || again.area() > predicted.area(),
+        "{:?}",
+        out.status.counts
+    );
     let in_full: Vec<u32> = observations(det.detect(&seq[1].frame).unwrap().0)
         .iter()
         .map(|t| t.0)
@@ -942,11 +998,15 @@ fn given_a_gate_crop_when_detected_then_only_the_crop_is_searched_unless_a_tag_i
     let (tags, counts) = det.detect_in_only(&f.frame, away).unwrap();
     assert!(tags.is_empty());
     assert!(counts.gate_crop && !counts.full_frame, "{counts:?}");
-    // A crop through the middle of the big tag: it may be cut, the full frame is searched.
+    // A crop through the middle of the big tag: it may be cut, the crop grown around it is
+    // searched (the gate's: both tags are in it).
     let through = crop_through_big_tag(&full);
     let (tags, counts) = det.detect_in_only(&f.frame, through).unwrap();
-    assert_eq!(observations(tags), full);
-    assert!(counts.full_frame, "{counts:?}");
+    assert!(max_corner_diff_px(&observations(tags), &full) <= 0.25);
+    assert!(
+        counts.gate_crop && counts.roi_grown && !counts.full_frame,
+        "{counts:?}"
+    );
 }
 
 #[test]
