@@ -254,12 +254,18 @@ impl VisionPipeline {
             .filter(|&a| a <= u64::from(v.roi_max_age_frames))?
             .max(1);
         let m = v.roi_min_margin_px.max(v.roi_margin_factor * t.tag_px) * age as f64;
-        let [u0, v0, u1, v1] = t.box_px;
+        self.crop_around(&t.box_px, m)
+    }
+
+    /// The crop covering `box_px` (`[u_min, v_min, u_max, v_max]`, px) grown by `margin_px` on
+    /// each side, clamped to the image (`None` when it covers no pixel).
+    fn crop_around(&self, box_px: &[f64; 4], margin_px: f64) -> Option<PixelRect> {
+        let [u0, v0, u1, v1] = *box_px;
         PixelRect::covering(
-            u0 - m,
-            v0 - m,
-            u1 + m,
-            v1 + m,
+            u0 - margin_px,
+            v0 - margin_px,
+            u1 + margin_px,
+            v1 + margin_px,
             self.width_px,
             self.height_px,
         )
@@ -406,14 +412,9 @@ impl VisionPipeline {
         if u0 > u1 || v0 > v1 {
             return None;
         }
-        let m = self.vision.roi_min_margin_px + self.detector.crop_edge_px();
-        PixelRect::covering(
-            u0 - m,
-            v0 - m,
-            u1 + m,
-            v1 + m,
-            self.width_px,
-            self.height_px,
+        self.crop_around(
+            box_px,
+            self.vision.roi_min_margin_px + self.detector.crop_edge_px(),
         )
     }
 
