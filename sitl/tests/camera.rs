@@ -6,7 +6,7 @@
 
 use apriltag::{Detector, DetectorBuilder, Family, Image};
 use dynland_sitl::camera::{
-    BodyState, CameraConfig, CameraError, PixelWindow, PlatformPose, Renderer, SceneGeometry,
+    BodyState, CameraConfig, CameraError, Isa, PixelWindow, PlatformPose, Renderer, SceneGeometry,
     APRILTAG_PIXEL_OFFSET_PX,
 };
 use nalgebra::{UnitQuaternion, Vector3};
@@ -333,6 +333,53 @@ fn windowed_render_gives_the_same_pixels_as_the_whole_frame() {
             r.render_window(&stamp, &b, &p, &scene, 0.0, None, &mut part)
                 .expect("whole");
             assert!(part == whole, "completed frame, {dist_m} m");
+        }
+    }
+}
+
+/// Given the same frame rendered on the baseline instruction set and on AVX2 (where the CPU
+/// has it), then the bytes are the same: with and without noise, blur and distortion, from the
+/// deck's edge to 3.5 m (the campaign's setpoint hashes do not depend on the build machine).
+#[test]
+fn every_instruction_set_renders_the_same_bytes() {
+    if Isa::detect() == Isa::Baseline {
+        eprintln!("skipped: this CPU has no AVX2, only the baseline renderer runs here");
+        return;
+    }
+    let scene = SceneGeometry::default();
+    let p = platform(&scene);
+    for (blur, distortion) in [
+        (false, [0.0; 5]),
+        (true, [0.0; 5]),
+        (false, [-0.25, 0.08, 0.001, -0.0005, 0.0]),
+    ] {
+        let cfg = CameraConfig {
+            motion_blur: blur,
+            distortion,
+            ..CameraConfig::default()
+        };
+        for (dist_m, aim_z_m) in [(0.4, -0.05), (1.5, -0.14), (3.5, 0.0)] {
+            let mut b = behind(dist_m, aim_z_m, &cfg, &scene);
+            b.v_ned_m_s = Vector3::new(1.0, 0.2, 0.0);
+            b.w_frd_rad_s = Vector3::new(0.0, 0.5, 0.3);
+            let (w, h) = (cfg.width_px as usize, cfg.height_px as usize);
+            let mut frames = Vec::new();
+            for isa in [Isa::Baseline, Isa::Avx2] {
+                let mut r = Renderer::with_seed(&cfg, 5).expect("renderer");
+                assert_eq!(r.set_isa(isa), isa);
+                let mut px = vec![0u8; w * h];
+                r.render(&b, &p, &scene, 0.0, &mut px).expect("render");
+                frames.push(px);
+            }
+            let differ = frames[0]
+                .iter()
+                .zip(&frames[1])
+                .filter(|(a, b)| a != b)
+                .count();
+            assert_eq!(
+                differ, 0,
+                "blur {blur}, distortion {distortion:?}, {dist_m} m"
+            );
         }
     }
 }

@@ -28,7 +28,7 @@ mod texture;
 
 pub use config::{CameraConfig, CameraError};
 pub use model::{CameraModel, CameraPose};
-pub use render::{write_pgm, FrameInfo, FrameStamp, PixelWindow, Renderer, TagCornersPx};
+pub use render::{write_pgm, FrameInfo, FrameStamp, Isa, PixelWindow, Renderer, TagCornersPx};
 pub use scene::{BodyState, PlatformPose, SceneGeometry, Shading, TagSpec, MAX_TAGS};
 pub use tags::{tag36h11_cell_mask, tag36h11_raster, TAG36H11_CODE_COUNT, TAG_TOTAL_CELLS};
 

@@ -35,8 +35,14 @@ fn phi(x: f64) -> f64 {
 }
 
 impl GaussTable {
-    /// Builds the table (deterministic, no seed).
+    /// The table (deterministic, no seed), built once per process: 4096 quantiles by
+    /// bisection cost a few milliseconds, a noticeable share of a short campaign run.
     pub(crate) fn new() -> Self {
+        static TABLE: std::sync::OnceLock<GaussTable> = std::sync::OnceLock::new();
+        TABLE.get_or_init(Self::build).clone()
+    }
+
+    fn build() -> Self {
         let mut table = Box::new([0.0f32; LEN]);
         let mut vals = [0.0f64; LEN];
         for (k, v) in vals.iter_mut().enumerate() {

@@ -173,6 +173,29 @@ pub struct Renderer {
     noise: GaussTable,
     rng: ChaCha8Rng,
     frame_index: u64,
+    isa: Isa,
+}
+
+/// The instruction set the renderer's inner loops run on. Both give the same bytes; AVX2
+/// (x86-64 CPUs since 2013, chosen at run time when the CPU has it) vectorises the ground,
+/// hit-test and noise loops over 8 pixels instead of 4.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Isa {
+    /// The target's baseline (SSE2 on x86-64).
+    Baseline,
+    /// x86-64 with AVX2.
+    Avx2,
+}
+
+impl Isa {
+    /// The best one this CPU runs.
+    pub fn detect() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            return Isa::Avx2;
+        }
+        Isa::Baseline
+    }
 }
 
 impl Renderer {
@@ -233,12 +256,27 @@ impl Renderer {
             noise: GaussTable::new(),
             rng: ChaCha8Rng::seed_from_u64(seed),
             frame_index: 0,
+            isa: Isa::detect(),
         })
     }
 
     /// The camera model (intrinsics, distortion, mount) used for rendering and projection.
     pub fn model(&self) -> &CameraModel {
         &self.model
+    }
+
+    /// The instruction set the inner loops run on.
+    pub fn isa(&self) -> Isa {
+        self.isa
+    }
+
+    /// Runs the inner loops on `isa`, if this CPU has it (else the detected one stays); returns
+    /// the one in use. The bytes do not depend on it: this is for tests and benchmarks.
+    pub fn set_isa(&mut self, isa: Isa) -> Isa {
+        if isa == Isa::Baseline || Isa::detect() == isa {
+            self.isa = isa;
+        }
+        self.isa
     }
 
     /// The configuration this renderer was built from.
@@ -465,7 +503,47 @@ impl Renderer {
         }
     }
 
+    /// Renders one exposure of `win` into `sink`, with the instruction set chosen in
+    /// [`Self::with_seed`] (see [`Isa`]): the same code, compiled twice.
     fn render_exposure(
+        &mut self,
+        body: &BodyState,
+        platform: &PlatformPose,
+        scene: &SceneGeometry,
+        sink: Sink<'_>,
+        win: PixelWindow,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if self.isa == Isa::Avx2 {
+            // SAFETY: `isa` is `Avx2` only when `Isa::detect` found AVX2 on this CPU at
+            // construction, or `set_isa` checked it; `render_exposure_avx2` enables nothing more.
+            #[allow(unsafe_code)]
+            unsafe {
+                self.render_exposure_avx2(body, platform, scene, sink, win);
+            }
+            return;
+        }
+        self.render_exposure_body(body, platform, scene, sink, win);
+    }
+
+    /// [`Self::render_exposure_body`] compiled for AVX2. Rust never contracts a multiply and
+    /// an add into an FMA, and every vector lane rounds as the scalar code does, so the pixels
+    /// are the bytes of the baseline build (`sitl/tests/camera.rs` compares them).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn render_exposure_avx2(
+        &mut self,
+        body: &BodyState,
+        platform: &PlatformPose,
+        scene: &SceneGeometry,
+        sink: Sink<'_>,
+        win: PixelWindow,
+    ) {
+        self.render_exposure_body(body, platform, scene, sink, win);
+    }
+
+    #[inline(always)]
+    fn render_exposure_body(
         &mut self,
         body: &BodyState,
         platform: &PlatformPose,
@@ -854,6 +932,7 @@ fn platform_key(g: &FrameGeom, tags: &[TagRaster], x: f32, y: f32) -> u32 {
 
 /// [`platform_key`] for a run of rays: the hit test vectorises (plate coordinates kept in
 /// `yz`), the tag lookup runs only on the back-face plate hits.
+#[inline(always)]
 fn platform_keys(
     g: &FrameGeom,
     tags: &[TagRaster],
