@@ -336,6 +336,9 @@ impl Shell {
         if let (Some(w), Some(now)) = (self.vision.as_ref(), self.node.autopilot_time_s(local)) {
             w.push_prior(self.node.platform_prior_at(now));
         }
+        if let Some(w) = self.vision.as_ref() {
+            w.push_demand(self.node.vision_demand());
+        }
     }
 
     /// Sends what the node asked, writes its records, shares poses and the clock offset.

@@ -12,6 +12,7 @@ use super::handshake::{
 };
 use super::link;
 use crate::params::{AppParams, FailsafeAction, Params};
+use crate::vision::VisionDemand;
 use mavlink::dialects::common::{self as c, MavMessage};
 use nalgebra::{UnitQuaternion, Vector3};
 
@@ -38,6 +39,21 @@ pub enum MissionPhase {
     },
     /// Finished.
     Done,
+}
+
+impl MissionPhase {
+    /// How much of a camera frame this phase needs searched: everything until End, only the
+    /// crops where the tags can be in End, nothing once handed back or done
+    /// (`CompanionNode::vision_demand`).
+    pub fn vision_demand(self) -> VisionDemand {
+        match self {
+            MissionPhase::WaitAutopilot | MissionPhase::Handshake | MissionPhase::Flying => {
+                VisionDemand::Full
+            }
+            MissionPhase::Ending { .. } => VisionDemand::Crops,
+            MissionPhase::HandingBack { .. } | MissionPhase::Done => VisionDemand::Off,
+        }
+    }
 }
 
 /// What End's disarm rested on.
@@ -622,6 +638,27 @@ pub fn settle_attitude(
 mod tests {
     use super::*;
     use mavlink::dialects::common::LOCAL_POSITION_NED_DATA;
+
+    /// Given each phase, then the camera is searched in full until End, in crops only in End,
+    /// and not at all once handed back or done.
+    #[test]
+    fn given_each_phase_then_the_vision_demand_follows_the_mission() {
+        use MissionPhase as P;
+        let handing_back = P::HandingBack {
+            attempts: 1,
+            last_s: 3.0,
+        };
+        for (phase, want) in [
+            (P::WaitAutopilot, VisionDemand::Full),
+            (P::Handshake, VisionDemand::Full),
+            (P::Flying, VisionDemand::Full),
+            (P::Ending { cut_s: 9.0 }, VisionDemand::Crops),
+            (handing_back, VisionDemand::Off),
+            (P::Done, VisionDemand::Off),
+        ] {
+            assert_eq!(phase.vision_demand(), want, "{phase:?}");
+        }
+    }
 
     #[test]
     fn given_a_leaning_command_when_settling_then_the_lean_is_kept_within_the_limit() {

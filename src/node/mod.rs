@@ -39,7 +39,7 @@ use crate::log::records::{
 };
 use crate::params::{ControllerVariant, Params};
 use crate::planning::Objective;
-use crate::vision::{PlatformPrior, PoseHistory, VehiclePose};
+use crate::vision::{PlatformPrior, PoseHistory, VehiclePose, VisionDemand};
 use autopilot::{origin_requests, AutopilotEvent, AutopilotState, LandDetector};
 use clock::AutopilotClock;
 use handshake::AckResult;
@@ -356,6 +356,15 @@ impl CompanionNode {
     /// Where the mission is.
     pub fn phase(&self) -> MissionPhase {
         self.mission.phase()
+    }
+
+    /// How much of each camera frame the mission needs searched now: everything until End;
+    /// in End only the crops where the tags can be (a fresh tag height is evidence of being
+    /// down, a full-frame search from the deck rarely finds the whole tags); nothing once the
+    /// vehicle is handed back or the mission is over. The shells pass it to the pipeline
+    /// before each frame.
+    pub fn vision_demand(&self) -> VisionDemand {
+        self.mission.phase().vision_demand()
     }
 
     /// Whether the mission is over (the shell may exit).
@@ -1197,6 +1206,7 @@ mod tests {
         // Then the handshake streams one setpoint per tick from the first on, and our
         // HEARTBEAT goes out at t = 0, 1 and 2 s
         assert_eq!(n.phase(), MissionPhase::Handshake);
+        assert_eq!(n.vision_demand(), VisionDemand::Full, "before the flight");
         assert!(streamed >= 248, "{streamed}");
         assert_eq!(heartbeats, 3);
         assert_eq!(n.status().setpoints, streamed as u64);
@@ -1206,8 +1216,10 @@ mod tests {
     fn given_no_flight_when_interrupted_then_it_stops_and_says_why() {
         let mut n = node(TimeBase::Lockstep);
         let mut out = NodeOutput::default();
+        assert_eq!(n.vision_demand(), VisionDemand::Full, "waiting");
         n.stop(0.5, StopRequest::Interrupt, &mut out);
         assert!(n.is_done());
+        assert_eq!(n.vision_demand(), VisionDemand::Off, "done: no search");
         assert!(out.records.iter().any(
             |(_, r)| matches!(r, Record::Event(e) if e.kind == "signal" && e.message == "SIGINT")
         ));

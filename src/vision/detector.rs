@@ -187,6 +187,8 @@ pub struct TagDetector {
     /// The last search's bundle tags cut by the crop's edge: the box of their corners
     /// `[u_min, v_min, u_max, v_max]` (libapriltag px, full image).
     cut_box_px: Option<[f64; 4]>,
+    /// Whether a search may go on to the full frame ([`Self::set_full_frame_allowed`]).
+    full_frame_allowed: bool,
 }
 
 impl std::fmt::Debug for TagDetector {
@@ -255,6 +257,7 @@ impl TagDetector {
             // a pixel uses the tiles around its own, which a crop edge cuts off.
             crop_edge_px: 8.0 * f64::from(largest.max(1.0)),
             cut_box_px: None,
+            full_frame_allowed: true,
         })
     }
 
@@ -312,6 +315,13 @@ impl TagDetector {
         roi: Option<PixelRect>,
     ) -> Result<(&[TagObservation], DetectCounts), VisionError> {
         self.search_crop(&mut &*frame, roi, false)
+    }
+
+    /// Whether the searches that follow may go on to the full frame (the default) or answer
+    /// with their crops alone, and nothing without a crop (the pipeline's
+    /// `VisionDemand::Crops`).
+    pub fn set_full_frame_allowed(&mut self, allowed: bool) {
+        self.full_frame_allowed = allowed;
     }
 
     /// As [`Self::detect_in`] (`only` false) or [`Self::detect_in_only`] (`only` true), on a
@@ -388,6 +398,19 @@ impl TagDetector {
                     return Ok((&self.kept, again));
                 }
             }
+        }
+        if !self.full_frame_allowed {
+            // Crops only: what they gave is the answer (a cut tag is not kept).
+            if crop.is_none() {
+                self.kept.clear();
+            }
+            let counts = DetectCounts {
+                roi: crop,
+                roi_cut,
+                gate_crop: only && crop.is_some(),
+                ..DetectCounts::default()
+            };
+            return Ok((&self.kept, counts));
         }
         let frame = src.frame_with(None)?;
         frame.check(self.width_px, self.height_px)?;

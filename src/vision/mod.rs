@@ -117,7 +117,7 @@ pub use frame::{Frame, FramePixels};
 pub use gate::{GateMiss, PlatformPrior, ViewGate};
 pub use history::{PoseHistory, PoseLookupError, VehiclePose};
 pub use pipeline::{
-    level_attitude, CameraExtrinsic, PlatformFix, VisionOutcome, VisionOutput, VisionPipeline,
-    VisionStatus,
+    level_attitude, CameraExtrinsic, PlatformFix, VisionDemand, VisionOutcome, VisionOutput,
+    VisionPipeline, VisionStatus,
 };
 pub use pnp::{BundleModel, BundlePnp, CameraPose, PnpResult};

@@ -40,6 +40,24 @@ impl CameraExtrinsic {
     }
 }
 
+/// How much of a frame the mission needs searched ([`VisionPipeline::set_demand`]; the node
+/// says it per phase, `CompanionNode::vision_demand`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum VisionDemand {
+    /// Every search: the predicted crop, the view gate's, and the full frame when they do not
+    /// answer (take-off, Search, Landing: the tags must be found wherever they are).
+    #[default]
+    Full,
+    /// Only where the tags can be: the crop predicted from the last measurement or the view
+    /// gate's, never the full frame (End: a fresh tag height is evidence of being down, but the
+    /// camera on the deck rarely sees the whole tags, and a full-frame search that finds
+    /// nothing costs 3-7 ms a frame).
+    Crops,
+    /// No search (the vehicle is handed back, or the mission is over).
+    Off,
+}
+
 /// What became of one frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -50,6 +68,9 @@ pub enum VisionOutcome {
     NoBundle,
     /// Not searched: the view gate puts the bundle out of this frame (see `status.gate`).
     OutOfView,
+    /// Not searched: the mission needs no search of this frame ([`VisionDemand`]: after the
+    /// hand-back, or in End with no crop where the tags can be).
+    NotNeeded,
     /// OpenCV found no pose.
     PnpFailed,
     /// RMS reprojection error above `vision.max_reproj_rms_px`.
@@ -148,6 +169,8 @@ pub struct VisionPipeline {
     /// The view gate and the platform estimate it tests against.
     gate: ViewGate,
     prior: Option<PlatformPrior>,
+    /// What the mission needs searched ([`Self::set_demand`]).
+    demand: VisionDemand,
 }
 
 /// Where the bundle was at the last measurement.
@@ -192,7 +215,19 @@ impl VisionPipeline {
             predicted: Vec::with_capacity(4 * params.vision.tag_ids.len()),
             gate: ViewGate::new(params),
             prior: None,
+            demand: VisionDemand::Full,
         })
+    }
+
+    /// How much of the next frames the mission needs searched (the shell passes the node's
+    /// [`VisionDemand`] before each frame, as the prior).
+    pub fn set_demand(&mut self, demand: VisionDemand) {
+        self.demand = demand;
+    }
+
+    /// The demand the next frame is searched with.
+    pub fn demand(&self) -> VisionDemand {
+        self.demand
     }
 
     /// The platform estimate for the view gate (`None`: every frame is searched). The shell
@@ -453,6 +488,7 @@ impl VisionPipeline {
         &mut self,
         frame: &Frame,
     ) -> Result<(&[TagObservation], DetectCounts), VisionError> {
+        self.detector.set_full_frame_allowed(true);
         self.detector.detect(frame)
     }
 
@@ -510,11 +546,22 @@ impl VisionPipeline {
             _ => None,
         };
         let roi = self.roi_for(frame_id);
+        let full_allowed = self.demand == VisionDemand::Full;
+        if self.demand == VisionDemand::Off || (!full_allowed && gate_crop.or(roi).is_none()) {
+            status.outcome = VisionOutcome::NotNeeded;
+            return done(status);
+        }
+        self.detector.set_full_frame_allowed(full_allowed);
         let mut searched = match gate_crop {
             Some(rect) => self.search_only(src, rect),
             None => self.search(src, roi),
         };
-        if let Ok(c) = searched {
+        // The tags moved from the track: with the full frame allowed, look again.
+        let recheck = match &searched {
+            Ok(c) if full_allowed => Some(*c),
+            _ => None,
+        };
+        if let Some(c) = recheck {
             if let Some(rect) = c.roi.filter(|_| !c.full_frame && !c.gate_crop) {
                 if let Some(uncovered) = self.uncovered_track_box(&rect) {
                     // The tags moved from the track: a crop that reaches the other tags moved

@@ -12,7 +12,7 @@ use super::error::VisionError;
 use super::frame::Frame;
 use super::gate::PlatformPrior;
 use super::history::{PoseHistory, VehiclePose};
-use super::pipeline::{VisionOutput, VisionPipeline};
+use super::pipeline::{VisionDemand, VisionOutput, VisionPipeline};
 use super::source::{Clock, FrameSource, SourceError};
 use crate::params::Params;
 use serde::Serialize;
@@ -184,12 +184,21 @@ struct Counters {
     dropped: AtomicU64,
 }
 
+/// What the control thread tells the detection thread before each frame.
+#[derive(Debug, Clone, Copy, Default)]
+struct SearchContext {
+    /// The view gate's prior.
+    prior: Option<PlatformPrior>,
+    /// How much of the frame the mission needs searched.
+    demand: VisionDemand,
+}
+
 /// Handle on the capture and detection threads.
 #[derive(Debug)]
 pub struct VisionWorker {
     events: Receiver<VisionEvent>,
     poses: Arc<Mutex<PoseHistory>>,
-    prior: Arc<Mutex<Option<PlatformPrior>>>,
+    prior: Arc<Mutex<SearchContext>>,
     mailbox: Arc<Mailbox>,
     stop: Arc<AtomicBool>,
     counters: Arc<Counters>,
@@ -234,7 +243,7 @@ impl VisionWorker {
             params.vision.pose_history_len,
             params.vision.max_pose_gap_s,
         )));
-        let prior: Arc<Mutex<Option<PlatformPrior>>> = Arc::new(Mutex::new(None));
+        let prior: Arc<Mutex<SearchContext>> = Arc::new(Mutex::new(SearchContext::default()));
         let (tx, rx) = sync_channel(EVENT_CHANNEL_CAPACITY);
         let stall = Duration::from_secs_f64(cam.stall_timeout_s);
 
@@ -271,8 +280,9 @@ impl VisionWorker {
                         match mailbox.take_latest(stall) {
                             Ok((frame, arrived)) => {
                                 local.copy_from(&poses.lock().unwrap_or_else(|p| p.into_inner()));
-                                pipeline
-                                    .set_prior(*prior.lock().unwrap_or_else(|p| p.into_inner()));
+                                let ctx = *prior.lock().unwrap_or_else(|p| p.into_inner());
+                                pipeline.set_prior(ctx.prior);
+                                pipeline.set_demand(ctx.demand);
                                 let out = pipeline.detect(clock(), &frame, &local);
                                 let timing = FrameTiming {
                                     frame_id: frame.frame_id,
@@ -369,7 +379,13 @@ impl VisionWorker {
     /// Sets the platform estimate for the view gate of the next frames (control side, once a
     /// tick; `None`: every frame is searched).
     pub fn push_prior(&self, prior: Option<PlatformPrior>) {
-        *self.prior.lock().unwrap_or_else(|p| p.into_inner()) = prior;
+        self.prior.lock().unwrap_or_else(|p| p.into_inner()).prior = prior;
+    }
+
+    /// How much of the next frames the mission needs searched (the node's
+    /// `vision_demand`, pushed by the control loop each tick).
+    pub fn push_demand(&self, demand: VisionDemand) {
+        self.prior.lock().unwrap_or_else(|p| p.into_inner()).demand = demand;
     }
 
     /// The next event, if one is ready.

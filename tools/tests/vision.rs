@@ -8,7 +8,8 @@ use dynland::params::PnpMethod;
 use dynland::vision::source::{encode_header, FrameSource, SitlSource, SourceError};
 use dynland::vision::worker::{VisionEvent, VisionWorker};
 use dynland::vision::{
-    Frame, PixelRect, PoseHistory, TagDetector, VehiclePose, VisionOutcome, VisionPipeline,
+    Frame, FramePixels, PixelRect, PoseHistory, TagDetector, VehiclePose, VisionDemand,
+    VisionError, VisionOutcome, VisionPipeline,
 };
 use dynland::Params;
 use dynland_tools::vision_bench::{self as bench, render_shots, RenderedFrame, Shot};
@@ -1059,6 +1060,111 @@ fn given_empty_outside_or_whole_image_rois_when_detected_then_full_frame_without
     // A wrong-size frame is still an error, crop or not.
     let small = Frame::new(320, 240);
     assert!(det.detect_in(&small, Some(rect(0, 0, 64, 64))).is_err());
+}
+
+/// A frame that counts what the detector asks for: crops, and the whole frame.
+struct Counting<'a> {
+    frame: &'a Frame,
+    crops: usize,
+    whole: usize,
+}
+
+impl<'a> Counting<'a> {
+    fn new(frame: &'a Frame) -> Self {
+        Self {
+            frame,
+            crops: 0,
+            whole: 0,
+        }
+    }
+}
+
+impl FramePixels for Counting<'_> {
+    fn frame_id(&self) -> u64 {
+        self.frame.frame_id
+    }
+
+    fn t_exposure_s(&self) -> f64 {
+        self.frame.t_exposure_s
+    }
+
+    fn frame_with(&mut self, rect: Option<PixelRect>) -> Result<&Frame, VisionError> {
+        match rect {
+            Some(_) => self.crops += 1,
+            None => self.whole += 1,
+        }
+        Ok(self.frame)
+    }
+}
+
+/// Given the node's demand (Full until End, Crops in End, Off after), when frames are
+/// processed, then Off reads no pixel, Crops without a track reads none either, Crops with a
+/// track measures in the crop and, when the crop is empty, never reads the full frame, which
+/// Full then does.
+#[test]
+fn given_a_demand_when_frames_are_processed_then_end_searches_crops_only_and_off_nothing() {
+    let params = params();
+    let frames = render_shots(&params, &shots(&[("b", Shot::behind(1.5))]), 2.0, None).unwrap();
+    let mut tags = frames[0].clone();
+    let h = bench::history_at(&params, &tags.vehicle);
+    let now = tags.frame.t_exposure_s + 0.03;
+    let mut blank = tags.frame.clone();
+    blank.pixels.fill(128);
+
+    let mut p = VisionPipeline::new(&params).unwrap();
+    assert_eq!(
+        p.demand(),
+        VisionDemand::Full,
+        "the default searches everything"
+    );
+    for (demand, why) in [
+        (VisionDemand::Off, "off"),
+        (VisionDemand::Crops, "crops without a track"),
+    ] {
+        p.set_demand(demand);
+        let mut src = Counting::new(&tags.frame);
+        let out = p.detect_pixels(now, &mut src, &h);
+        assert_eq!(out.status.outcome, VisionOutcome::NotNeeded, "{why}");
+        assert!(out.measurement.is_none(), "{why}");
+        assert_eq!((src.crops, src.whole), (0, 0), "{why}: no pixel read");
+    }
+
+    p.set_demand(VisionDemand::Full);
+    tags.frame.frame_id = 10;
+    let out = p.detect_pixels(now, &mut Counting::new(&tags.frame), &h);
+    assert_eq!(out.status.outcome, VisionOutcome::Measured);
+
+    p.set_demand(VisionDemand::Crops);
+    tags.frame.frame_id = 11;
+    let mut src = Counting::new(&tags.frame);
+    let out = p.detect_pixels(now, &mut src, &h);
+    assert_eq!(
+        out.status.outcome,
+        VisionOutcome::Measured,
+        "in the track's crop"
+    );
+    assert!(
+        src.crops >= 1 && src.whole == 0,
+        "{} crops, {} whole",
+        src.crops,
+        src.whole
+    );
+
+    blank.frame_id = 12;
+    let mut src = Counting::new(&blank);
+    let out = p.detect_pixels(now, &mut src, &h);
+    assert_eq!(out.status.outcome, VisionOutcome::NoBundle);
+    assert!(!out.status.counts.full_frame && src.crops >= 1 && src.whole == 0);
+
+    p.set_demand(VisionDemand::Full);
+    blank.frame_id = 13;
+    let mut src = Counting::new(&blank);
+    let out = p.detect_pixels(now, &mut src, &h);
+    assert_eq!(out.status.outcome, VisionOutcome::NoBundle);
+    assert!(
+        out.status.counts.full_frame && src.whole >= 1,
+        "full: the whole frame"
+    );
 }
 
 #[test]

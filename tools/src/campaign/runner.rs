@@ -28,7 +28,7 @@ use dynland::node::mission::{MissionEnd, MissionPhase};
 use dynland::node::{CompanionNode, NodeOutput, TimeBase};
 use dynland::params::{ControllerVariant, Params};
 use dynland::planning::Objective;
-use dynland::vision::{Frame, VisionError, VisionPipeline};
+use dynland::vision::{Frame, VisionDemand, VisionError, VisionPipeline};
 use dynland_sitl::camera::{CameraConfig, CameraError, Renderer};
 use dynland_sitl::clock::LocalClock;
 use dynland_sitl::link::{encode_v2, parse_datagram as sim_parse};
@@ -372,9 +372,11 @@ fn detect(
     frame.t_exposure_s = p.due.t_s;
     let t_exp = p.due.t_s;
     pipeline.set_prior(node.platform_prior_at(now));
-    let searched = pipeline
-        .gate_miss(frame.frame_id, t_exp, node.poses())
-        .is_none();
+    pipeline.set_demand(node.vision_demand());
+    let searched = pipeline.demand() != VisionDemand::Off
+        && pipeline
+            .gate_miss(frame.frame_id, t_exp, node.poses())
+            .is_none();
     let out = if searched {
         let stamp = renderer.begin_frame();
         if opts.render_on_demand {
