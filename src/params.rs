@@ -767,6 +767,11 @@ pub struct VisionParams {
     /// View gate: floor of the platform position 1-sigma used by the gate, m (covers an
     /// over-confident GPS estimate).
     pub gate_min_sigma_pos_m: f64,
+    /// View gate: the floor instead while the estimate holds a tag measurement at most
+    /// `gate_vision_max_age_s` old (its frame is the camera's own), m.
+    pub gate_min_sigma_pos_vision_m: f64,
+    /// View gate: how long after the newest tag measurement the vision floor applies, s.
+    pub gate_vision_max_age_s: f64,
     /// View gate: floor of the platform heading 1-sigma used by the gate (file key
     /// `gate_min_sigma_heading_deg`).
     #[serde(rename = "gate_min_sigma_heading_deg", deserialize_with = "deg_to_rad")]
@@ -1775,6 +1780,16 @@ impl Params {
         pos("vision.max_pose_gap_s", v.max_pose_gap_s, 5.0)?;
         check_range("vision.gate_sigmas", v.gate_sigmas, 1.0, 10.0, false)?;
         nonneg("vision.gate_min_sigma_pos_m", v.gate_min_sigma_pos_m, 100.0)?;
+        nonneg(
+            "vision.gate_min_sigma_pos_vision_m",
+            v.gate_min_sigma_pos_vision_m,
+            100.0,
+        )?;
+        nonneg(
+            "vision.gate_vision_max_age_s",
+            v.gate_vision_max_age_s,
+            60.0,
+        )?;
         nonneg(
             "vision.gate_min_sigma_heading_deg",
             v.gate_min_sigma_heading_rad.to_degrees(),

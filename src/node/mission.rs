@@ -11,6 +11,7 @@ use super::handshake::{
     PX4_AUTO_SUB_LOITER, PX4_MAIN_MODE_AUTO, PX4_MAIN_MODE_OFFBOARD,
 };
 use super::link;
+use crate::fsm::FlightState;
 use crate::params::{AppParams, FailsafeAction, Params};
 use crate::vision::VisionDemand;
 use mavlink::dialects::common::{self as c, MavMessage};
@@ -52,6 +53,16 @@ impl MissionPhase {
             }
             MissionPhase::Ending { .. } => VisionDemand::Crops,
             MissionPhase::HandingBack { .. } | MissionPhase::Done => VisionDemand::Off,
+        }
+    }
+
+    /// [`Self::vision_demand`] with the flight core in `state`: the core's End (final; it
+    /// tracks the deck for `fsm.end_track_s` while the mission is still Flying) needs the
+    /// crops where the tags can be, never the full frame, as the mission's End.
+    pub fn vision_demand_in(self, state: FlightState) -> VisionDemand {
+        match self.vision_demand() {
+            VisionDemand::Full if state == FlightState::End => VisionDemand::Crops,
+            d => d,
         }
     }
 }
@@ -657,6 +668,25 @@ mod tests {
             (P::Done, VisionDemand::Off),
         ] {
             assert_eq!(phase.vision_demand(), want, "{phase:?}");
+            // And the flight core's End lowers a full demand to the crops, nothing else
+            for state in [
+                FlightState::StandBy,
+                FlightState::Search,
+                FlightState::Landing,
+                FlightState::Failsafe,
+            ] {
+                assert_eq!(phase.vision_demand_in(state), want, "{phase:?} {state:?}");
+            }
+            let in_end = if want == VisionDemand::Full {
+                VisionDemand::Crops
+            } else {
+                want
+            };
+            assert_eq!(
+                phase.vision_demand_in(FlightState::End),
+                in_end,
+                "{phase:?}"
+            );
         }
     }
 

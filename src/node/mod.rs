@@ -359,12 +359,15 @@ impl CompanionNode {
     }
 
     /// How much of each camera frame the mission needs searched now: everything until End;
-    /// in End only the crops where the tags can be (a fresh tag height is evidence of being
-    /// down, a full-frame search from the deck rarely finds the whole tags); nothing once the
-    /// vehicle is handed back or the mission is over. The shells pass it to the pipeline
-    /// before each frame.
+    /// from the flight core's End on (it tracks the deck for `fsm.end_track_s` before the
+    /// mission's End begins; End is final) only the crops where the tags can be (a fresh tag
+    /// height is evidence of being down, a full-frame search from the deck rarely finds the
+    /// whole tags); nothing once the vehicle is handed back or the mission is over. The shells
+    /// pass it to the pipeline before each frame.
     pub fn vision_demand(&self) -> VisionDemand {
-        self.mission.phase().vision_demand()
+        self.mission
+            .phase()
+            .vision_demand_in(self.lander.fsm().state())
     }
 
     /// Whether the mission is over (the shell may exit).
@@ -395,8 +398,15 @@ impl CompanionNode {
     /// The view gate's prior at autopilot time `t_s`: the platform estimate there, with the
     /// deck at its tag-measured height.
     pub fn platform_prior_at(&self, t_s: f64) -> Option<PlatformPrior> {
-        self.platform_estimate_at(t_s)
-            .map(|e| PlatformPrior::from_estimate(&e, self.lander.deck().height_m()))
+        self.platform_estimate_at(t_s).map(|e| {
+            let deck = self.lander.deck();
+            PlatformPrior::from_estimate(
+                &e,
+                deck.height_m(),
+                deck.sigma_at(e.t_s),
+                self.lander.ekf().status().t_last_vision_s,
+            )
+        })
     }
 
     /// Counters and the app's view of the flight.
