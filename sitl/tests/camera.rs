@@ -270,6 +270,20 @@ fn noise_has_configured_sigma() {
     }
 }
 
+/// The default camera without and with motion blur, and with lens distortion.
+fn blur_and_distortion_configs() -> [CameraConfig; 3] {
+    [
+        (false, [0.0; 5]),
+        (true, [0.0; 5]),
+        (false, [-0.25, 0.08, 0.001, -0.0005, 0.0]),
+    ]
+    .map(|(motion_blur, distortion)| CameraConfig {
+        motion_blur,
+        distortion,
+        ..CameraConfig::default()
+    })
+}
+
 /// Given a frame rendered whole, when the same frame (same seed and index) is rendered in a
 /// window around the tags, then every pixel of the widened window is the same byte (noise, mip
 /// levels and supersampling included: with and without motion blur and lens distortion), the
@@ -279,16 +293,8 @@ fn noise_has_configured_sigma() {
 fn windowed_render_gives_the_same_pixels_as_the_whole_frame() {
     let scene = SceneGeometry::default();
     let p = platform(&scene);
-    for (blur, distortion) in [
-        (false, [0.0; 5]),
-        (true, [0.0; 5]),
-        (false, [-0.25, 0.08, 0.001, -0.0005, 0.0]),
-    ] {
-        let cfg = CameraConfig {
-            motion_blur: blur,
-            distortion,
-            ..CameraConfig::default()
-        };
+    for cfg in blur_and_distortion_configs() {
+        let (blur, distortion) = (cfg.motion_blur, cfg.distortion);
         for dist_m in [0.6, 1.5, 3.0] {
             let mut b = behind(dist_m, -0.14, &cfg, &scene);
             b.v_ned_m_s = Vector3::new(1.0, 0.2, 0.0);
@@ -348,16 +354,8 @@ fn every_instruction_set_renders_the_same_bytes() {
     }
     let scene = SceneGeometry::default();
     let p = platform(&scene);
-    for (blur, distortion) in [
-        (false, [0.0; 5]),
-        (true, [0.0; 5]),
-        (false, [-0.25, 0.08, 0.001, -0.0005, 0.0]),
-    ] {
-        let cfg = CameraConfig {
-            motion_blur: blur,
-            distortion,
-            ..CameraConfig::default()
-        };
+    for cfg in blur_and_distortion_configs() {
+        let (blur, distortion) = (cfg.motion_blur, cfg.distortion);
         for (dist_m, aim_z_m) in [(0.4, -0.05), (1.5, -0.14), (3.5, 0.0)] {
             let mut b = behind(dist_m, aim_z_m, &cfg, &scene);
             b.v_ned_m_s = Vector3::new(1.0, 0.2, 0.0);

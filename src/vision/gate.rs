@@ -308,14 +308,8 @@ impl ViewGate {
             let (d_x, d_y) = (tc.x.hypot(tc.z), tc.y.hypot(tc.z));
             let (ax, ay) = (tc.x.atan2(tc.z), tc.y.atan2(tc.z));
             // Either bound may be void (the camera within the ball's disc on that plane).
-            let az_in = d_x <= r_x || {
-                let m = (r_x / d_x).asin();
-                ax >= -self.half_fov_rad[0] - m && ax <= self.half_fov_rad[1] + m
-            };
-            let el_in = d_y <= r_y || {
-                let m = (r_y / d_y).asin();
-                ay >= -self.half_fov_rad[2] - m && ay <= self.half_fov_rad[3] + m
-            };
+            let az_in = within_fov(ax, self.half_fov_rad[0], self.half_fov_rad[1], r_x, d_x);
+            let el_in = within_fov(ay, self.half_fov_rad[2], self.half_fov_rad[3], r_y, d_y);
             if !(az_in && el_in) {
                 continue;
             }
@@ -347,6 +341,16 @@ impl ViewGate {
         GateVerdict::Search {
             crop_px: Some([bx[0] - e, bx[1] - e, bx[2] + e, bx[3] + e]),
         }
+    }
+}
+
+/// Whether a disc of radius `r_m` whose centre is `d_m` away, in direction `angle_rad`, reaches
+/// the field of view `[-lo_rad, hi_rad]`: it spans `±asin(r / d)` around `angle_rad`; a disc
+/// that holds the camera (`d <= r`) reaches every direction.
+fn within_fov(angle_rad: f64, lo_rad: f64, hi_rad: f64, r_m: f64, d_m: f64) -> bool {
+    d_m <= r_m || {
+        let m = (r_m / d_m).asin();
+        angle_rad >= -lo_rad - m && angle_rad <= hi_rad + m
     }
 }
 

@@ -198,7 +198,7 @@ struct SearchContext {
 pub struct VisionWorker {
     events: Receiver<VisionEvent>,
     poses: Arc<Mutex<PoseHistory>>,
-    prior: Arc<Mutex<SearchContext>>,
+    context: Arc<Mutex<SearchContext>>,
     mailbox: Arc<Mailbox>,
     stop: Arc<AtomicBool>,
     counters: Arc<Counters>,
@@ -243,19 +243,19 @@ impl VisionWorker {
             params.vision.pose_history_len,
             params.vision.max_pose_gap_s,
         )));
-        let prior: Arc<Mutex<SearchContext>> = Arc::new(Mutex::new(SearchContext::default()));
+        let context: Arc<Mutex<SearchContext>> = Arc::new(Mutex::new(SearchContext::default()));
         let (tx, rx) = sync_channel(EVENT_CHANNEL_CAPACITY);
         let stall = Duration::from_secs_f64(cam.stall_timeout_s);
 
         let (init_tx, init_rx) = sync_channel::<Result<(), VisionError>>(1);
         let det = {
-            let (params, mailbox, stop, counters, poses, prior, tx, clock) = (
+            let (params, mailbox, stop, counters, poses, context, tx, clock) = (
                 params.clone(),
                 mailbox.clone(),
                 stop.clone(),
                 counters.clone(),
                 poses.clone(),
-                prior.clone(),
+                context.clone(),
                 tx.clone(),
                 clock.clone(),
             );
@@ -280,7 +280,7 @@ impl VisionWorker {
                         match mailbox.take_latest(stall) {
                             Ok((frame, arrived)) => {
                                 local.copy_from(&poses.lock().unwrap_or_else(|p| p.into_inner()));
-                                let ctx = *prior.lock().unwrap_or_else(|p| p.into_inner());
+                                let ctx = *context.lock().unwrap_or_else(|p| p.into_inner());
                                 pipeline.set_prior(ctx.prior);
                                 pipeline.set_demand(ctx.demand);
                                 let out = pipeline.detect(clock(), &frame, &local);
@@ -360,7 +360,7 @@ impl VisionWorker {
         Ok(Self {
             events: rx,
             poses,
-            prior,
+            context,
             mailbox,
             stop,
             counters,
@@ -379,13 +379,16 @@ impl VisionWorker {
     /// Sets the platform estimate for the view gate of the next frames (control side, once a
     /// tick; `None`: every frame is searched).
     pub fn push_prior(&self, prior: Option<PlatformPrior>) {
-        self.prior.lock().unwrap_or_else(|p| p.into_inner()).prior = prior;
+        self.context.lock().unwrap_or_else(|p| p.into_inner()).prior = prior;
     }
 
     /// How much of the next frames the mission needs searched (the node's
     /// `vision_demand`, pushed by the control loop each tick).
     pub fn push_demand(&self, demand: VisionDemand) {
-        self.prior.lock().unwrap_or_else(|p| p.into_inner()).demand = demand;
+        self.context
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .demand = demand;
     }
 
     /// The next event, if one is ready.
