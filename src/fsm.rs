@@ -4,8 +4,9 @@
 //!  StandBy --(hover reached and held, platform estimate available)--> Search
 //!  StandBy --(above landing_min_height_m, tag bundle detected)--> Landing
 //!  Search  --(tag bundle detected)--> Landing
-//!  Landing --(no detection for lost_detection_timeout_s, paper 0.8 s; in the camera's blind
-//!           zone low over the deck lost_detection_blind_timeout_s)--> Search
+//!  Landing --(no detection for lost_detection_timeout_s, paper 0.8 s, not counting the frames
+//!           the view gate put out of view, up to lost_detection_out_of_view_timeout_s; in the
+//!           camera's blind zone low over the deck lost_detection_blind_timeout_s)--> Search
 //!  Landing --(distance to touchdown point and relative speed under thresholds)--> End
 //!  any active state --(vehicle state stale, geofence)--> Failsafe
 //!  Search/Landing   --(estimator diverged, platform measurements stale,
@@ -221,6 +222,9 @@ pub struct FsmInput {
     pub platform: Option<PlatformSnapshot>,
     /// Exposure time of the newest tag-bundle detection, s.
     pub last_detection_s: Option<f64>,
+    /// Of the time since that detection, how long the view gate put the tags out of the camera's
+    /// view, s (frames it skipped: no evidence that the estimate is wrong).
+    pub out_of_view_s: f64,
     /// The autopilot's land detector says the vehicle is on a surface (EXTENDED_SYS_STATE).
     pub autopilot_landed: bool,
     /// Time of the oldest replan of the current run of failed replans, s (None: the last replan
@@ -479,12 +483,16 @@ impl Fsm {
                 // longer before giving the landing up.
                 let blind = horizontal_m <= self.p.blind_zone_radius_m
                     && height_m <= self.p.blind_zone_height_m;
-                let timeout_s = if blind {
-                    self.p.lost_detection_blind_timeout_s
+                // Elsewhere only the time the tags could have been seen counts against the
+                // paper's timeout (a frame tilted away from the deck in a hard acceleration is
+                // no evidence of a lost track), up to a longer bound on the whole age.
+                let lost = if blind {
+                    age_s > self.p.lost_detection_blind_timeout_s
                 } else {
-                    self.p.lost_detection_timeout_s
+                    age_s - input.out_of_view_s.clamp(0.0, age_s) > self.p.lost_detection_timeout_s
+                        || age_s > self.p.lost_detection_out_of_view_timeout_s
                 };
-                if age_s > timeout_s {
+                if lost {
                     return Some((
                         FlightState::Search,
                         TransitionReason::DetectionLost { age_s },
@@ -594,6 +602,7 @@ mod tests {
             home_ned_m: Vector3::zeros(),
             platform: Some(platform(t)),
             last_detection_s: None,
+            out_of_view_s: 0.0,
             autopilot_landed: false,
             plan_failing_since_s: None,
         }
@@ -723,6 +732,52 @@ mod tests {
             (FlightState::Landing, FlightState::Search)
         );
         assert!(matches!(tr.reason, TransitionReason::DetectionLost { age_s } if age_s > 0.8));
+    }
+
+    #[test]
+    fn given_the_tags_out_of_view_when_detection_is_lost_then_only_the_time_in_view_counts() {
+        // Given an out-of-view bound longer than the paper's 0.8 s
+        let mut p = params();
+        p.fsm.lost_detection_out_of_view_timeout_s = 2.0;
+        let at = |t: f64, t_det: f64, out_of_view_s: f64| {
+            let mut i = hovering(t, 1.0);
+            i.last_detection_s = Some(t_det);
+            i.out_of_view_s = out_of_view_s;
+            i
+        };
+        // When the detection is 1.5 s old, 0.8 s of it with the tags out of view: Landing goes on
+        let (mut f, t0) = landing_with(&p);
+        assert!(f
+            .update(t0 + 1.5, &at(t0 + 1.5, t0, 0.8))
+            .transition
+            .is_none());
+        // ... but 0.81 s of it in view: Search
+        let (mut f, t0) = landing_with(&p);
+        let tr = f
+            .update(t0 + 1.5, &at(t0 + 1.5, t0, 0.69))
+            .transition
+            .unwrap();
+        assert_eq!(tr.to, FlightState::Search);
+        // Then with the tags out of view the whole time, the bound on the age ends it
+        let (mut f, t0) = landing_with(&p);
+        assert!(f
+            .update(t0 + 1.99, &at(t0 + 1.99, t0, 1.99))
+            .transition
+            .is_none());
+        let tr = f
+            .update(t0 + 2.01, &at(t0 + 2.01, t0, 2.01))
+            .transition
+            .unwrap();
+        assert!(matches!(tr.reason, TransitionReason::DetectionLost { age_s } if age_s > 2.0));
+        // And with the bound at the paper's 0.8 s, the view does not matter
+        let mut p = params();
+        p.fsm.lost_detection_out_of_view_timeout_s = p.fsm.lost_detection_timeout_s;
+        let (mut f, t0) = landing_with(&p);
+        let tr = f
+            .update(t0 + 0.81, &at(t0 + 0.81, t0, 0.81))
+            .transition
+            .unwrap();
+        assert_eq!(tr.to, FlightState::Search);
     }
 
     #[test]

@@ -61,6 +61,65 @@ pub struct LanderInput<'a> {
     pub measurements: &'a [PlatformMeasurement],
     /// The autopilot's land detector reports the vehicle on a surface.
     pub autopilot_landed: bool,
+    /// The camera frames processed since the previous tick (any order): which of them the view
+    /// gate skipped because the tags could not be in view.
+    pub frames: &'a [FrameView],
+}
+
+/// One processed camera frame, as the lost-detection test needs it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameView {
+    /// Exposure time, autopilot clock, s.
+    pub t_exposure_s: f64,
+    /// The view gate skipped it: with the estimate's uncertainty, no tag can be in the image
+    /// (the camera tilted away in a hard acceleration, say). Such a frame is no evidence that the
+    /// estimate is wrong.
+    pub out_of_view: bool,
+}
+
+/// Longest frame interval a skipped frame excuses, s (three frames at 30 Hz: a camera that
+/// stalls is not excused by the frame that ends the stall).
+const OUT_OF_VIEW_MAX_INTERVAL_S: f64 = 0.1;
+
+/// Time since the last detection during which the view gate put the tags out of the camera's
+/// view: `Σ (t_k − t_{k−1})` over the skipped frames k after the detection, each interval capped
+/// at [`OUT_OF_VIEW_MAX_INTERVAL_S`].
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct OutOfView {
+    /// Exposure time of the newest frame taken in, s.
+    last_frame_s: Option<f64>,
+    /// The detection the sum counts from, s.
+    since_s: Option<f64>,
+    /// The sum, s.
+    excused_s: f64,
+}
+
+impl OutOfView {
+    /// A newer detection at `t_s` starts the sum again.
+    fn detected(&mut self, t_s: f64) {
+        if self.since_s.is_none_or(|s| t_s > s) {
+            self.since_s = Some(t_s);
+            self.excused_s = 0.0;
+        }
+    }
+
+    /// Takes the frames of one tick, oldest first.
+    fn frames(&mut self, frames: &[FrameView]) {
+        for f in frames {
+            let prev = self.last_frame_s.unwrap_or(f.t_exposure_s);
+            if f.t_exposure_s < prev {
+                continue;
+            }
+            self.last_frame_s = Some(f.t_exposure_s);
+            let Some(since) = self.since_s else {
+                continue;
+            };
+            if f.out_of_view && f.t_exposure_s > since {
+                let from = prev.max(since);
+                self.excused_s += (f.t_exposure_s - from).min(OUT_OF_VIEW_MAX_INTERVAL_S);
+            }
+        }
+    }
 }
 
 /// What the shell must do this tick.
@@ -138,6 +197,8 @@ pub struct Lander {
     standby_start_s: Option<f64>,
     vehicle: Option<VehicleState>,
     last_detection_s: Option<f64>,
+    /// Since the last detection: the time the tags were out of the camera's view.
+    out_of_view: OutOfView,
     plan_failing_since_s: Option<f64>,
     plan_mode: Option<PlanMode>,
     outcomes: Vec<(PlatformMeasurement, UpdateOutcome)>,
@@ -189,6 +250,7 @@ impl Lander {
             standby_start_s: None,
             vehicle: None,
             last_detection_s: None,
+            out_of_view: OutOfView::default(),
             plan_failing_since_s: None,
             plan_mode: None,
             outcomes: Vec::with_capacity(OUTCOMES_CAPACITY),
@@ -215,6 +277,7 @@ impl Lander {
         self.standby_start_s = None;
         self.vehicle = None;
         self.last_detection_s = None;
+        self.out_of_view = OutOfView::default();
         self.plan_failing_since_s = None;
         self.plan_mode = None;
         self.outcomes.clear();
@@ -368,6 +431,17 @@ impl Lander {
             }
             self.outcomes.push((*m, out));
         }
+        if let Some(t) = self.last_detection_s {
+            self.out_of_view.detected(t);
+        }
+        let mut frames: [FrameView; OUTCOMES_CAPACITY] = [FrameView {
+            t_exposure_s: 0.0,
+            out_of_view: false,
+        }; OUTCOMES_CAPACITY];
+        let n_frames = input.frames.len().min(OUTCOMES_CAPACITY);
+        frames[..n_frames].copy_from_slice(&input.frames[..n_frames]);
+        frames[..n_frames].sort_by(|a, b| a.t_exposure_s.total_cmp(&b.t_exposure_s));
+        self.out_of_view.frames(&frames[..n_frames]);
         let platform = self.ekf.estimate_at(now_s);
         if self.vehicle.is_none() {
             // Nothing to fly yet: the shell waits for the autopilot's first state.
@@ -403,6 +477,7 @@ impl Lander {
                 diverged: self.ekf.diverged_at(now_s),
             }),
             last_detection_s: self.last_detection_s,
+            out_of_view_s: self.out_of_view.excused_s,
             autopilot_landed: input.autopilot_landed,
             plan_failing_since_s: self.plan_failing_since_s,
         };
@@ -939,6 +1014,45 @@ fn touchdown_zone_tilt_limit(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn frame(t_exposure_s: f64, out_of_view: bool) -> FrameView {
+        FrameView {
+            t_exposure_s,
+            out_of_view,
+        }
+    }
+
+    #[test]
+    fn given_a_detection_when_frames_are_skipped_as_out_of_view_then_their_intervals_are_excused() {
+        // Given a detection at 1.0 s
+        let mut v = OutOfView::default();
+        v.frames(&[frame(0.9, false)]);
+        v.detected(1.0);
+        // When two skipped frames and a searched one follow
+        v.frames(&[frame(1.0, false), frame(1.04, true), frame(1.08, true)]);
+        v.frames(&[frame(1.12, false)]);
+        // Then the two skipped frames' intervals are excused, the searched one's is not
+        assert!((v.excused_s - 0.08).abs() < 1e-12, "{}", v.excused_s);
+        // When a skipped frame ends a 0.5 s gap (a stalled camera): only 0.1 s of it is excused
+        v.frames(&[frame(1.62, true)]);
+        assert!((v.excused_s - 0.18).abs() < 1e-12, "{}", v.excused_s);
+        // A frame older than the newest is ignored
+        v.frames(&[frame(1.5, true)]);
+        assert!((v.excused_s - 0.18).abs() < 1e-12);
+        // A newer detection starts again; an older one does not
+        v.detected(1.6);
+        assert_eq!(v.excused_s, 0.0);
+        v.frames(&[frame(1.66, true)]);
+        v.detected(1.2);
+        assert!((v.excused_s - 0.04).abs() < 1e-12, "{}", v.excused_s);
+    }
+
+    #[test]
+    fn given_no_detection_yet_then_no_frame_is_excused() {
+        let mut v = OutOfView::default();
+        v.frames(&[frame(0.1, true), frame(0.2, true)]);
+        assert_eq!(v.excused_s, 0.0);
+    }
     use crate::estimation::PlatformState;
     use crate::params::GRAVITY_MPS2;
     use nalgebra::{Matrix2, Vector2};
@@ -1179,6 +1293,7 @@ mod tests {
                     }),
                     measurements: &meas,
                     autopilot_landed: false,
+                    frames: &[],
                 },
             );
             if let Some(tr) = out.transition {
@@ -1461,6 +1576,7 @@ mod tests {
                     }),
                     measurements: &[],
                     autopilot_landed: up_m == 0.0,
+                    frames: &[],
                 },
             );
             match out.command {
@@ -1500,6 +1616,7 @@ mod tests {
                 vehicle: Some(vehicle),
                 measurements: &[gps],
                 autopilot_landed: false,
+                frames: &[],
             };
             lander.update(0.0, &input);
             let pf = lander
@@ -1553,6 +1670,7 @@ mod tests {
                 vehicle: None,
                 measurements: &[],
                 autopilot_landed: false,
+                frames: &[],
             },
         );
         // Before the autopilot's first state the lander waits in Stand By.

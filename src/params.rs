@@ -435,6 +435,10 @@ pub struct FsmParams {
     /// tags leave a forward camera's view): the last detection may be this old, s (the landing
     /// goes on with the estimate's prediction; at least `lost_detection_timeout_s`).
     pub lost_detection_blind_timeout_s: f64,
+    /// Landing -> Search outside the blind zone: the time the view gate put the tags out of the
+    /// camera's view does not count against `lost_detection_timeout_s`, but the last detection
+    /// may be at most this old, s (at least `lost_detection_timeout_s`; equal: the paper's test).
+    pub lost_detection_out_of_view_timeout_s: f64,
     /// The blind zone's height of the centre of mass above the deck, m.
     pub blind_zone_height_m: f64,
     /// The blind zone's horizontal radius around the touchdown point, m.
@@ -1358,6 +1362,13 @@ impl Params {
         check_range(
             "fsm.lost_detection_blind_timeout_s",
             f.lost_detection_blind_timeout_s,
+            f.lost_detection_timeout_s,
+            10.0,
+            false,
+        )?;
+        check_range(
+            "fsm.lost_detection_out_of_view_timeout_s",
+            f.lost_detection_out_of_view_timeout_s,
             f.lost_detection_timeout_s,
             10.0,
             false,

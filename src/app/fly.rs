@@ -300,6 +300,7 @@ impl Shell {
         for ev in events {
             match ev {
                 VisionEvent::Output(out, timing) => {
+                    self.node.on_vision_frame(&out.status);
                     if let Some(m) = out.measurement {
                         self.node.on_vision(m);
                         self.latency.taken(timing, Instant::now());

@@ -32,14 +32,16 @@ pub mod telemetry;
 use crate::estimation::{MeasurementSource, PlatformEstimate, PlatformMeasurement, UpdateOutcome};
 use crate::fsm::{FlightState, TransitionReason};
 use crate::geo::{Geodetic, LocalFrame};
-use crate::lander::{Lander, LanderCommand, LanderError, LanderInput};
+use crate::lander::{FrameView, Lander, LanderCommand, LanderError, LanderInput};
 use crate::log::records::{
     EventRecord, FsmRecord, MeasurementRecord, PlanRecord, PlatformRecord, Record, ReferenceRecord,
     SetpointRecord, VehicleRecord,
 };
 use crate::params::{ControllerVariant, Params};
 use crate::planning::Objective;
-use crate::vision::{PlatformPrior, PoseHistory, VehiclePose, VisionDemand};
+use crate::vision::{
+    PlatformPrior, PoseHistory, VehiclePose, VisionDemand, VisionOutcome, VisionStatus,
+};
 use autopilot::{origin_requests, AutopilotEvent, AutopilotState, LandDetector};
 use clock::AutopilotClock;
 use handshake::AckResult;
@@ -212,6 +214,8 @@ pub struct CompanionNode {
     lander: Lander,
     poses: PoseHistory,
     pending: Vec<PlatformMeasurement>,
+    /// The camera frames processed since the last flight tick (their view verdicts).
+    pending_frames: Vec<FrameView>,
     /// The last attitude commanded in flight (the settle attitude after End leans from it).
     last_attitude_cmd: Option<UnitQuaternion<f64>>,
     next_heartbeat_s: Option<f64>,
@@ -235,6 +239,9 @@ pub struct CompanionNode {
     /// The plausible-state gate on the autopilot's position and attitude.
     gate: StateGate,
 }
+
+/// Most camera frames queued between two flight ticks (30 Hz frames, 50 Hz ticks: one or two).
+const FRAMES_CAPACITY: usize = 64;
 
 /// PX4's hover thrust parameter.
 pub const HOVER_PARAM: &str = "MPC_THR_HOVER";
@@ -281,6 +288,7 @@ impl CompanionNode {
             ),
             poses: PoseHistory::new(params.vision.pose_history_len, params.vision.max_pose_gap_s),
             pending: Vec::with_capacity(64),
+            pending_frames: Vec::with_capacity(FRAMES_CAPACITY),
             last_attitude_cmd: None,
             next_heartbeat_s: None,
             limits: NodeLimits::default(),
@@ -314,6 +322,7 @@ impl CompanionNode {
         );
         self.poses.clear();
         self.pending.clear();
+        self.pending_frames.clear();
         self.last_attitude_cmd = None;
         self.next_heartbeat_s = None;
         self.first_tick_s = None;
@@ -657,6 +666,19 @@ impl CompanionNode {
         }
     }
 
+    /// A processed camera frame, whatever became of it (call it for every frame, before
+    /// [`Self::on_vision`] with its measurement): the frames the view gate skipped as out of view
+    /// do not count towards a lost detection.
+    pub fn on_vision_frame(&mut self, status: &VisionStatus) {
+        if self.pending_frames.len() == FRAMES_CAPACITY {
+            self.pending_frames.remove(0);
+        }
+        self.pending_frames.push(FrameView {
+            t_exposure_s: status.t_exposure_s,
+            out_of_view: status.outcome == VisionOutcome::OutOfView,
+        });
+    }
+
     /// A bundle measurement from the camera pipeline (autopilot time inside).
     pub fn on_vision(&mut self, measurement: PlatformMeasurement) {
         self.status.vision_measurements += 1;
@@ -920,16 +942,20 @@ impl CompanionNode {
         let vehicle = self.ap.vehicle.state_at(now);
         let autopilot_landed = self.land_detector(local_s) == LandDetector::OnGround;
         let measurements = std::mem::take(&mut self.pending);
+        let frames = std::mem::take(&mut self.pending_frames);
         let o = self.lander.update(
             now,
             &LanderInput {
                 vehicle,
                 measurements: &measurements,
                 autopilot_landed,
+                frames: &frames,
             },
         );
         self.pending = measurements;
         self.pending.clear();
+        self.pending_frames = frames;
+        self.pending_frames.clear();
         self.record_outcomes(now, out);
         self.say_deck(now, out);
         let vision_fused = self

@@ -403,6 +403,7 @@ fn detect(
         obs.frames_out_of_view += 1;
         pipeline.detect(now, frame, node.poses())
     };
+    node.on_vision_frame(&out.status);
     if p.due.tag_visible {
         let st = &out.status;
         let mut key = serde_json::to_value(st.outcome)
