@@ -64,14 +64,23 @@ fn value_noise(rng: &mut ChaCha8Rng, log2: u32, octaves: &[(usize, f32)]) -> Vec
         amp_sum += amp;
         let n = size / wl;
         let lattice: Vec<f32> = (0..n * n).map(|_| rng.random_range(-1.0f32..1.0)).collect();
-        let l = |i: usize, j: usize| lattice[(j % n) * n + (i % n)];
-        for y in 0..size {
-            let (gy, fy) = (y / wl, smooth((y % wl) as f32 / wl as f32));
-            for x in 0..size {
-                let (gx, fx) = (x / wl, smooth((x % wl) as f32 / wl as f32));
-                let top = l(gx, gy) + fx * (l(gx + 1, gy) - l(gx, gy));
-                let bot = l(gx, gy + 1) + fx * (l(gx + 1, gy + 1) - l(gx, gy + 1));
-                base[y * size + x] += amp * (top + fy * (bot - top));
+        // The lattice columns and the fade of each x, once per octave (the same values, and the
+        // same arithmetic per texel, as evaluating them in the loop: the texture is unchanged).
+        let fade = |i: usize| smooth((i % wl) as f32 / wl as f32);
+        let cols: Vec<(usize, usize, f32)> = (0..size)
+            .map(|x| {
+                let gx = x / wl;
+                (gx % n, (gx + 1) % n, fade(x))
+            })
+            .collect();
+        for (y, out) in base.chunks_exact_mut(size).enumerate() {
+            let (gy, fy) = (y / wl, fade(y));
+            let row0 = &lattice[(gy % n) * n..][..n];
+            let row1 = &lattice[((gy + 1) % n) * n..][..n];
+            for (v, &(i0, i1, fx)) in out.iter_mut().zip(&cols) {
+                let top = row0[i0] + fx * (row0[i1] - row0[i0]);
+                let bot = row1[i0] + fx * (row1[i1] - row1[i0]);
+                *v += amp * (top + fy * (bot - top));
             }
         }
     }
@@ -151,5 +160,68 @@ impl GroundTexture {
     #[inline(always)]
     pub(crate) fn grey(&self) -> &[u8; TEX_LEN] {
         &self.grey
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The value noise as first written: every lattice index and fade evaluated per texel.
+    fn value_noise_per_texel(
+        rng: &mut ChaCha8Rng,
+        log2: u32,
+        octaves: &[(usize, f32)],
+    ) -> Vec<f32> {
+        let size = 1usize << log2;
+        let mut base = vec![0.0f32; size * size];
+        let mut amp_sum = 0.0;
+        for &(wl, amp) in octaves {
+            amp_sum += amp;
+            let n = size / wl;
+            let lattice: Vec<f32> = (0..n * n).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+            let l = |i: usize, j: usize| lattice[(j % n) * n + (i % n)];
+            for y in 0..size {
+                let (gy, fy) = (y / wl, smooth((y % wl) as f32 / wl as f32));
+                for x in 0..size {
+                    let (gx, fx) = (x / wl, smooth((x % wl) as f32 / wl as f32));
+                    let top = l(gx, gy) + fx * (l(gx + 1, gy) - l(gx, gy));
+                    let bot = l(gx, gy + 1) + fx * (l(gx + 1, gy + 1) - l(gx, gy + 1));
+                    base[y * size + x] += amp * (top + fy * (bot - top));
+                }
+            }
+        }
+        for v in base.iter_mut() {
+            *v /= amp_sum;
+        }
+        base
+    }
+
+    #[test]
+    fn given_seeds_when_the_noise_is_built_then_it_equals_the_per_texel_evaluation_bit_for_bit() {
+        // Given the texture's octaves (and a one-lattice-cell octave: every index wraps)
+        let octaves = [
+            (256, 0.35),
+            (64, 0.3),
+            (16, 0.25),
+            (4, 0.2),
+            (2, 0.15),
+            (512, 0.1),
+        ];
+        for seed in 0..3u64 {
+            // When built both ways from the same random stream
+            let fast = value_noise(&mut ChaCha8Rng::seed_from_u64(seed), TEX_LOG2, &octaves);
+            let slow =
+                value_noise_per_texel(&mut ChaCha8Rng::seed_from_u64(seed), TEX_LOG2, &octaves);
+            // Then every texel has the same bits (the rendered frames, hence the flights, are
+            // unchanged)
+            assert_eq!(fast.len(), slow.len());
+            let differ = fast
+                .iter()
+                .zip(&slow)
+                .filter(|(a, b)| a.to_bits() != b.to_bits())
+                .count();
+            assert_eq!(differ, 0, "seed {seed}: {differ} texels differ");
+        }
     }
 }
