@@ -14,6 +14,7 @@
 //!   in-memory queues; the shell's clock is the simulated autopilot's ([`TimeBase::Lockstep`]).
 //!
 //! Call pattern: [`CompanionNode::on_message`] for every message received,
+//! [`CompanionNode::on_vision_frame`] for every processed camera frame,
 //! [`CompanionNode::on_vision`] for every bundle measurement, and [`CompanionNode::tick`] at the
 //! control rate (`control.rate_hz`); [`CompanionNode::stop`] on a signal or a time limit. Each
 //! call appends to a [`NodeOutput`] that the shell drains (send the messages, write the records).
