@@ -485,11 +485,13 @@ impl Fsm {
                     && height_m <= self.p.blind_zone_height_m;
                 // Elsewhere only the time the tags could have been seen counts against the
                 // paper's timeout (a frame tilted away from the deck in a hard acceleration is
-                // no evidence of a lost track), up to a longer bound on the whole age.
+                // no evidence of a lost track), up to a longer bound on the whole age. (min and
+                // max, not clamp: a detection stamped after `now` gives a negative age.)
                 let lost = if blind {
                     age_s > self.p.lost_detection_blind_timeout_s
                 } else {
-                    age_s - input.out_of_view_s.clamp(0.0, age_s) > self.p.lost_detection_timeout_s
+                    age_s - input.out_of_view_s.min(age_s).max(0.0)
+                        > self.p.lost_detection_timeout_s
                         || age_s > self.p.lost_detection_out_of_view_timeout_s
                 };
                 if lost {
@@ -769,6 +771,12 @@ mod tests {
             .transition
             .unwrap();
         assert!(matches!(tr.reason, TransitionReason::DetectionLost { age_s } if age_s > 2.0));
+        // A detection stamped after now (a clock step) leaves Landing as it is, without a panic
+        let (mut f, t0) = landing_with(&p);
+        assert!(f
+            .update(t0 + 0.1, &at(t0 + 0.1, t0 + 0.3, 0.05))
+            .transition
+            .is_none());
         // And with the bound at the paper's 0.8 s, the view does not matter
         let mut p = params();
         p.fsm.lost_detection_out_of_view_timeout_s = p.fsm.lost_detection_timeout_s;

@@ -105,7 +105,7 @@ impl OutOfView {
 
     /// Takes the frames of one tick, oldest first.
     fn frames(&mut self, frames: &[FrameView]) {
-        for f in frames {
+        for f in frames.iter().filter(|f| f.t_exposure_s.is_finite()) {
             let prev = self.last_frame_s.unwrap_or(f.t_exposure_s);
             if f.t_exposure_s < prev {
                 continue;
@@ -1036,8 +1036,8 @@ mod tests {
         // When a skipped frame ends a 0.5 s gap (a stalled camera): only 0.1 s of it is excused
         v.frames(&[frame(1.62, true)]);
         assert!((v.excused_s - 0.18).abs() < 1e-12, "{}", v.excused_s);
-        // A frame older than the newest is ignored
-        v.frames(&[frame(1.5, true)]);
+        // A frame older than the newest, or without a time, is ignored
+        v.frames(&[frame(1.5, true), frame(f64::NAN, true)]);
         assert!((v.excused_s - 0.18).abs() < 1e-12);
         // A newer detection starts again; an older one does not
         v.detected(1.6);
