@@ -738,54 +738,31 @@ mod tests {
 
     #[test]
     fn given_the_tags_out_of_view_when_detection_is_lost_then_only_the_time_in_view_counts() {
-        // Given an out-of-view bound longer than the paper's 0.8 s
+        // Given an out-of-view bound longer than the paper's 0.8 s: a fresh Landing at t0,
+        // stepped once at t0 + t with the detection at t0 + t_det and `out_of_view_s` excused
         let mut p = params();
         p.fsm.lost_detection_out_of_view_timeout_s = 2.0;
-        let at = |t: f64, t_det: f64, out_of_view_s: f64| {
-            let mut i = hovering(t, 1.0);
-            i.last_detection_s = Some(t_det);
+        let step = |p: &Params, t: f64, t_det: f64, out_of_view_s: f64| {
+            let (mut f, t0) = landing_with(p);
+            let mut i = hovering(t0 + t, 1.0);
+            i.last_detection_s = Some(t0 + t_det);
             i.out_of_view_s = out_of_view_s;
-            i
+            f.update(t0 + t, &i).transition
         };
         // When the detection is 1.5 s old, 0.8 s of it with the tags out of view: Landing goes on
-        let (mut f, t0) = landing_with(&p);
-        assert!(f
-            .update(t0 + 1.5, &at(t0 + 1.5, t0, 0.8))
-            .transition
-            .is_none());
+        assert!(step(&p, 1.5, 0.0, 0.8).is_none());
         // ... but 0.81 s of it in view: Search
-        let (mut f, t0) = landing_with(&p);
-        let tr = f
-            .update(t0 + 1.5, &at(t0 + 1.5, t0, 0.69))
-            .transition
-            .unwrap();
-        assert_eq!(tr.to, FlightState::Search);
+        assert_eq!(step(&p, 1.5, 0.0, 0.69).unwrap().to, FlightState::Search);
         // Then with the tags out of view the whole time, the bound on the age ends it
-        let (mut f, t0) = landing_with(&p);
-        assert!(f
-            .update(t0 + 1.99, &at(t0 + 1.99, t0, 1.99))
-            .transition
-            .is_none());
-        let tr = f
-            .update(t0 + 2.01, &at(t0 + 2.01, t0, 2.01))
-            .transition
-            .unwrap();
+        assert!(step(&p, 1.99, 0.0, 1.99).is_none());
+        let tr = step(&p, 2.01, 0.0, 2.01).unwrap();
         assert!(matches!(tr.reason, TransitionReason::DetectionLost { age_s } if age_s > 2.0));
         // A detection stamped after now (a clock step) leaves Landing as it is, without a panic
-        let (mut f, t0) = landing_with(&p);
-        assert!(f
-            .update(t0 + 0.1, &at(t0 + 0.1, t0 + 0.3, 0.05))
-            .transition
-            .is_none());
+        assert!(step(&p, 0.1, 0.3, 0.05).is_none());
         // And with the bound at the paper's 0.8 s, the view does not matter
         let mut p = params();
         p.fsm.lost_detection_out_of_view_timeout_s = p.fsm.lost_detection_timeout_s;
-        let (mut f, t0) = landing_with(&p);
-        let tr = f
-            .update(t0 + 0.81, &at(t0 + 0.81, t0, 0.81))
-            .transition
-            .unwrap();
-        assert_eq!(tr.to, FlightState::Search);
+        assert_eq!(step(&p, 0.81, 0.0, 0.81).unwrap().to, FlightState::Search);
     }
 
     #[test]

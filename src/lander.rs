@@ -77,6 +77,10 @@ pub struct FrameView {
     pub out_of_view: bool,
 }
 
+/// Most camera frames taken per tick (30 Hz frames, 50 Hz ticks: one or two; the shells queue
+/// no more than this).
+pub const FRAMES_CAPACITY: usize = 64;
+
 /// Longest frame interval a skipped frame excuses, s (three frames at 30 Hz: a camera that
 /// stalls is not excused by the frame that ends the stall).
 const OUT_OF_VIEW_MAX_INTERVAL_S: f64 = 0.1;
@@ -434,11 +438,11 @@ impl Lander {
         if let Some(t) = self.last_detection_s {
             self.out_of_view.detected(t);
         }
-        let mut frames: [FrameView; OUTCOMES_CAPACITY] = [FrameView {
+        let mut frames: [FrameView; FRAMES_CAPACITY] = [FrameView {
             t_exposure_s: 0.0,
             out_of_view: false,
-        }; OUTCOMES_CAPACITY];
-        let n_frames = input.frames.len().min(OUTCOMES_CAPACITY);
+        }; FRAMES_CAPACITY];
+        let n_frames = input.frames.len().min(FRAMES_CAPACITY);
         frames[..n_frames].copy_from_slice(&input.frames[..n_frames]);
         frames[..n_frames].sort_by(|a, b| a.t_exposure_s.total_cmp(&b.t_exposure_s));
         self.out_of_view.frames(&frames[..n_frames]);

@@ -33,7 +33,7 @@ pub mod telemetry;
 use crate::estimation::{MeasurementSource, PlatformEstimate, PlatformMeasurement, UpdateOutcome};
 use crate::fsm::{FlightState, TransitionReason};
 use crate::geo::{Geodetic, LocalFrame};
-use crate::lander::{FrameView, Lander, LanderCommand, LanderError, LanderInput};
+use crate::lander::{FrameView, Lander, LanderCommand, LanderError, LanderInput, FRAMES_CAPACITY};
 use crate::log::records::{
     EventRecord, FsmRecord, MeasurementRecord, PlanRecord, PlatformRecord, Record, ReferenceRecord,
     SetpointRecord, VehicleRecord,
@@ -240,9 +240,6 @@ pub struct CompanionNode {
     /// The plausible-state gate on the autopilot's position and attitude.
     gate: StateGate,
 }
-
-/// Most camera frames queued between two flight ticks (30 Hz frames, 50 Hz ticks: one or two).
-const FRAMES_CAPACITY: usize = 64;
 
 /// PX4's hover thrust parameter.
 pub const HOVER_PARAM: &str = "MPC_THR_HOVER";
